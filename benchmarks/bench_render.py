@@ -44,7 +44,7 @@ def five_robot_run(out: Path) -> Path:
 
 def fifty_robot_run(out: Path, m: int = 50, duration: float = 10.0) -> Path:
     """A synthetic run: m robots on a 10 x 5 grid drifting and weaving, cycle graph."""
-    from coopsim import metrics
+    from coopsim.analysis import metrics
     from coopsim.config import parse_scenario, scenario_dict
 
     dt = 0.01

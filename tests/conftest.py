@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pytest
-
 from coopsim.config import apply_overrides, parse_scenario, read_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -20,9 +18,14 @@ def scenario(rel: str, **sets):
     return parse_scenario(apply_overrides(data, items), source=rel)
 
 
-@pytest.fixture
-def load():
-    return scenario
+def scenario_files(model: str | None = None) -> list[str]:
+    """Every scenario file (relative to scenarios/), or those whose agents.model is ``model``."""
+    from coopsim.config import load_scenario
+
+    files = sorted(p.relative_to(SCENARIOS).as_posix() for p in SCENARIOS.rglob("*.yaml"))
+    if model is None:
+        return files
+    return [f for f in files if load_scenario(SCENARIOS / f).agents.model == model]
 
 
 def assert_cli_error(capsys, args: list[str], sets: list[str], expected: str) -> None:

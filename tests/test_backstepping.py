@@ -11,7 +11,7 @@ from coopsim.errors import ConfigError
 
 
 def _chained_rhs(q: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
-    """System (1) for m agents (written inline: independent of coopsim.chained)."""
+    """System (1) for m agents (written inline: independent of coopsim.model.chained)."""
     out = np.empty_like(q)
     out[:, 0] = u1
     out[:, 1] = u2

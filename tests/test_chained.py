@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coopsim.chained import (
+from coopsim.errors import ConfigError
+from coopsim.model.chained import (
     centroid_offsets,
     chained_inputs,
     chained_rhs,
@@ -15,7 +16,6 @@ from coopsim.chained import (
     robot_inputs,
     unicycle_rhs,
 )
-from coopsim.errors import ConfigError
 
 
 @pytest.fixture
@@ -192,7 +192,7 @@ def test_bad_shapes_raise_config_errors(call, field):
 
 
 def test_unicycle_arc_step_is_the_exact_zoh_solution():
-    from coopsim.chained import unicycle_arc_step
+    from coopsim.model.chained import unicycle_arc_step
 
     rng = np.random.default_rng(5)
     pose = rng.normal(size=(6, 3))

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coopsim.comms import (
+from coopsim.errors import ConfigError
+from coopsim.model.graphs import Digraph
+from coopsim.sim.comms import (
     ChannelSpec,
     FixedTopology,
     Network,
@@ -14,15 +16,17 @@ from coopsim.comms import (
     steps_of,
     times_rule,
 )
-from coopsim.errors import ConfigError
-from coopsim.graphs import Digraph
 
 G = Digraph.from_edges(2, [(0, 1)])  # agent 1 hears agent 0
 
 
 def net(channel, graph=G, seed=0):
     return Network(
-        FixedTopology(graph), graph.n_nodes, graph.n_nodes, channel, np.random.default_rng(seed)
+        FixedTopology(graph),
+        n_nodes=graph.n_nodes,
+        m=graph.n_nodes,
+        channel=channel,
+        rng=np.random.default_rng(seed),
     )
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from coopsim.comms import ChannelSpec, FixedTopology, Network
-from coopsim.graphs import Digraph
+from coopsim.model.graphs import Digraph
+from coopsim.sim.comms import ChannelSpec, FixedTopology, Network
 from coopsim.sim.loop import simulate
 from coopsim.sim.plants import ChainedAgents, kinematic_chained
 
@@ -28,7 +28,9 @@ class DriftConsensus:
 def test_user_controller_runs_in_the_loop():
     g = Digraph.cycle(4)
     q0 = np.array([[0.0, 1.0, 0.0], [1.0, -1.0, 0.0], [2.0, 0.5, 0.0], [-1.0, 0.0, 0.0]])
-    net = Network(FixedTopology(g), 4, 4, ChannelSpec(), np.random.default_rng(0))
+    net = Network(
+        FixedTopology(g), n_nodes=4, m=4, channel=ChannelSpec(), rng=np.random.default_rng(0)
+    )
     out = simulate(
         kinematic_chained(q0, 0.01),
         ChainedAgents(),

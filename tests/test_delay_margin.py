@@ -23,9 +23,9 @@ import pytest
 from coopsim.cli import main
 from coopsim.config import read_yaml
 from coopsim.errors import ConfigError
+from coopsim.model.theory_math import tau_star
 from coopsim.sweep import Criterion, Job, LocalBackend, find_margin, judge, write_margin
 from coopsim.sweep.margin import envelopes
-from coopsim.theory_math import tau_star
 
 from conftest import SCENARIOS
 

@@ -21,15 +21,11 @@ import pytest
 from coopsim.cli import main
 from coopsim.runner import run_scenario
 
-from conftest import SCENARIOS, assert_cli_error, scenario
+from conftest import SCENARIOS, assert_cli_error, scenario, scenario_files
 
 pytestmark = pytest.mark.physics
 
-ROBOT_FILES = sorted(
-    p.relative_to(SCENARIOS).as_posix()
-    for p in SCENARIOS.rglob("*.yaml")
-    if "model: chained" not in p.read_text()
-)
+ROBOT_FILES = scenario_files("unicycle")
 GHOSTS = "physics.collide_robots=false"
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from coopsim.errors import ConfigError
-from coopsim.graphs import Digraph
+from coopsim.model.graphs import Digraph
 
 
 def _sorted(z):

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from coopsim.build import build
+from coopsim.model.theory_math import tau_star
 from coopsim.runner import run_scenario
 from coopsim.theory import report
-from coopsim.theory_math import tau_star
 
 from conftest import scenario
 
@@ -24,13 +24,8 @@ PROBE = "theorem5_chained_probe.yaml"  # chained n = 3, m = 5, path graph, delay
 
 
 def probe(**changes):
-    """The probe without delay unless ``comms.delay`` is given (dotted keys as strings)."""
-    from coopsim.config import apply_overrides, parse_scenario, read_yaml
-
-    from conftest import SCENARIOS
-
-    sets = ["comms.delay=0.0"] + [f"{k}={v}" for k, v in changes.items()]
-    return parse_scenario(apply_overrides(read_yaml(SCENARIOS / PROBE), sets))
+    """The probe without delay unless ``comms__delay`` is given (conftest.scenario keys)."""
+    return scenario(PROBE, **{"comms__delay": 0.0, **changes})
 
 
 def final_q(scn):
@@ -52,7 +47,7 @@ def test_theorem1_limit_c1_exact_and_c2_first_order_in_dt():
 
 
 def test_theorem1_limit_unbalanced_graph_uses_left_eigenvector():
-    q, res = final_q(probe(**{"graph": "{edges: [[1,2],[2,3],[3,1],[1,4],[4,5],[5,4]]}"}))
+    q, res = final_q(probe(graph="{edges: [[1,2],[2,3],[3,1],[1,4],[4,5],[5,4]]}"))
     w = res.built.graphs[0].left_eigenvector()
     assert not np.allclose(w, w.mean())  # the test means something only if w is not uniform
     c = np.array(res.theory["c_predicted"])
@@ -123,13 +118,13 @@ def test_theorem4_as_printed_is_flagged_and_diverges():
 
 def test_tau_star_is_the_sharp_delay_bound():
     """Theorem 5: converges just below tau* (eq. 31) and diverges just above it."""
-    rep = report(build(probe(**{"comms.delay": 0.1})))
+    rep = report(build(probe(comms__delay=0.1)))
     ts = rep["tau_star"]
     assert ts == pytest.approx(tau_star(0.3, 2 + 2 * np.cos(np.pi / 5)), rel=1e-12)
-    below = run_scenario(probe(**{"comms.delay": round(0.95 * ts, 2)}))
+    below = run_scenario(probe(comms__delay=round(0.95 * ts, 2)))
     assert below.summary["status"] == "completed"
     assert below.summary["metrics"]["disagreement"]["final"] < 0.05
-    above = run_scenario(probe(**{"comms.delay": round(1.05 * ts, 2), "checks.enforce": "false"}))
+    above = run_scenario(probe(comms__delay=round(1.05 * ts, 2), checks__enforce="false"))
     assert above.summary["status"] == "diverged"
 
 
@@ -137,7 +132,7 @@ def test_delay_beyond_tau_star_is_refused_unless_overridden():
     from coopsim.errors import AssumptionError
 
     with pytest.raises(AssumptionError, match=r"tau < tau\*"):
-        run_scenario(probe(**{"comms.delay": 0.5}))
+        run_scenario(probe(comms__delay=0.5))
 
 
 def test_same_scenario_twice_gives_identical_arrays():

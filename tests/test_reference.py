@@ -7,7 +7,7 @@ import pytest
 import sympy as sp
 
 from coopsim.errors import AssumptionError, ConfigError
-from coopsim.reference import (
+from coopsim.model.reference import (
     ChainedReference,
     T,
     UnicycleReference,

@@ -72,11 +72,11 @@ def _decode(path: Path) -> np.ndarray:
     return iio.imread(path, plugin="FFMPEG")
 
 
-def _run(load, tmp: Path, rel: str, **sets) -> Path:
+def _run(tmp: Path, rel: str, **sets) -> Path:
     from coopsim.runner import run_scenario
 
     out = tmp / Path(rel).stem
-    run_scenario(load(rel, **sets), "kinematic", out, plots_on=False)
+    run_scenario(scenario(rel, **sets), "kinematic", out, plots_on=False)
     return out
 
 
@@ -84,11 +84,9 @@ def _run(load, tmp: Path, rel: str, **sets) -> Path:
 def runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("runs")
     return {
-        "fig08": _run(
-            scenario, tmp, "paper/fig08_switching.yaml", duration=2, physics__scale=SCALE
-        ),
-        "fig04": _run(scenario, tmp, "paper/fig04_fixed_graph.yaml", duration=40),
-        "chained": _run(scenario, tmp, "chained_n4_theorem1.yaml", duration=1),
+        "fig08": _run(tmp, "paper/fig08_switching.yaml", duration=2, physics__scale=SCALE),
+        "fig04": _run(tmp, "paper/fig04_fixed_graph.yaml", duration=40),
+        "chained": _run(tmp, "chained_n4_theorem1.yaml", duration=1),
     }
 
 

@@ -7,10 +7,10 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.special import lambertw
 
-from coopsim.chained import chained_rhs
 from coopsim.errors import AssumptionError, ConfigError
-from coopsim.graphs import Digraph
-from coopsim.theory_math import (
+from coopsim.model.chained import chained_rhs
+from coopsim.model.graphs import Digraph
+from coopsim.model.theory_math import (
     mu_from_eigenvalues,
     omega_matrix,
     predicted_limit_theorem1,

@@ -7,7 +7,7 @@ import pytest
 
 from coopsim.control.tracking import TrackingController
 from coopsim.errors import ConfigError
-from coopsim.reference import ChainedReference, assumption6
+from coopsim.model.reference import ChainedReference, assumption6
 
 W1, W2 = "1 + 0.5*sin(t)", "0.3*cos(0.7*t)"  # w1 never vanishes: Assumption 6 holds
 
@@ -23,7 +23,7 @@ def _laplacian(m: int, virtual: bool) -> np.ndarray:
 
 
 def _rhs(q: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """System (1) (inline; independent of coopsim.chained)."""
+    """System (1) (inline; independent of coopsim.model.chained)."""
     out = np.empty_like(q)
     out[:, :2] = u
     out[:, 2:] = q[:, 1:-1] * u[:, :1]

@@ -7,48 +7,73 @@ controller needs. Nothing here simulates; :mod:`coopsim.runner` does.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from coopsim.chained import centroid_offsets
-from coopsim.comms import (
+from coopsim.config import GraphSpec, Scenario
+from coopsim.control.base import Controller, VirtualLaw
+from coopsim.errors import ConfigError
+from coopsim.model.chained import centroid_offsets
+from coopsim.model.graphs import Digraph
+from coopsim.model.reference import ChainedReference, ReferenceTable, UnicycleReference
+from coopsim.sim.comms import (
     ChannelSpec,
     FixedTopology,
     Network,
     ProximityTopology,
     SwitchingTopology,
+    Topology,
     paper64_rule,
     periodic_rule,
     steps_of,
     times_rule,
 )
-from coopsim.config import GraphSpec, Scenario
-from coopsim.errors import ConfigError
-from coopsim.graphs import Digraph
 
 
-@dataclass
+@dataclass(frozen=True)
 class Built:
-    """Everything a run needs, derived once from the scenario."""
+    """Everything a run needs, derived once from the scenario (never changed after).
+
+    Shapes: m agents, chained order n, K = ``steps`` control ticks of ``dt`` seconds.
+    ``initial`` is the plant's initial state, poses (m, 3) (x, y in scenario units, theta
+    in rad) or chained states (m, n); ``offsets`` (m, 2) are those (58) or (62) uses,
+    ``formation`` (m, 2) the formation as given. ``reference_table`` is the desired
+    trajectory on the K + 1 ticks (tracking scenarios).
+    """
 
     scenario: Scenario
     m: int
     n: int
-    dt: float
+    dt: float  # s
     steps: int
     graphs: list[Digraph]  # agent graphs (augmented with node 0 when virtual)
-    topology: object
+    topology: Topology
     channel: ChannelSpec
-    mu: np.ndarray | None
-    virtual: dict | None
-    offsets: np.ndarray | None  # formation offsets used in (58)/(62), (m, 2)
-    formation: np.ndarray | None  # the formation as given, (m, 2)
-    initial: np.ndarray  # plant initial state: poses (m, 3) or chained q (m, n)
-    reference: object | None = None
-    reference_table: object | None = None
-    table: dict = field(default_factory=dict)  # tabulated reference on the tick grid
-    c_predicted: np.ndarray | None = None  # the theorem's limit c, when it gives one
+    mu: np.ndarray | None  # [mu_3..mu_n] (Problem 1)
+    alpha: list[float] | None  # [alpha_3..alpha_n] (Problem 2)
+    virtual: VirtualLaw | None
+    offsets: np.ndarray | None
+    formation: np.ndarray | None
+    initial: np.ndarray
+    reference: ChainedReference | UnicycleReference | None = None
+    reference_table: ReferenceTable | None = None
+
+    @property
+    def n_nodes(self) -> int:
+        """Nodes of the network: the agents, plus the virtual agent 0 when present."""
+        return self.m + (self.virtual is not None)
+
+    def reference_arrays(self, k: int) -> dict[str, np.ndarray]:
+        """The tabulated reference up to tick k: qd (k+1, n), w (k+1, n-1), w2 (k+1,) and,
+        for robots, the desired pose (k+1, 3). Empty without a reference."""
+        tab = self.reference_table
+        if tab is None:
+            return {}
+        out = {"qd": tab.qd, "w": tab.w, "w2": tab.w2}
+        if tab.pose is not None:
+            out["pose"] = tab.pose
+        return {name: arr[: k + 1] for name, arr in out.items()}
 
 
 # --- graphs --------------------------------------------------------------------------
@@ -104,7 +129,7 @@ def virtual_targets(scn: Scenario) -> list[int] | None:
     return [j - 1 for j in va.to]
 
 
-def topology_of(scn: Scenario) -> tuple[list[Digraph], object]:
+def topology_of(scn: Scenario) -> tuple[list[Digraph], Topology]:
     """The agent graphs (augmented when a virtual agent exists) and the topology."""
     m, dt = scn.m, scn.control_step
     targets = virtual_targets(scn)
@@ -139,9 +164,9 @@ def topology_of(scn: Scenario) -> tuple[list[Digraph], object]:
 
 
 def channel_of(scn: Scenario) -> ChannelSpec:
+    """The channel in whole control steps (delays, per-link delays, jitter, loss)."""
     c, dt = scn.comms, scn.control_step
     delay = steps_of(c.delay, dt, "comms.delay")
-    jitter = steps_of(c.jitter, dt, "comms.jitter")
     link = None
     if c.link_delays:
         off = 1 if scn.virtual_agent is not None else 0
@@ -157,31 +182,32 @@ def channel_of(scn: Scenario) -> ChannelSpec:
             link[ld.receiver - 1 + off, ld.sender - 1 + off] = steps_of(
                 ld.delay, dt, f"comms.link_delays[{i}].delay"
             )
-    loss = c.loss
-    if loss is None:
-        return ChannelSpec(delay, link, jitter)
+    loss = {}
+    if c.loss is not None:
+        ls = c.loss
+        loss = dict(
+            loss=ls.model,
+            p=ls.p,
+            p_gb=ls.p_good_to_bad,
+            p_bg=ls.p_bad_to_good,
+            loss_good=ls.loss_good,
+            loss_bad=ls.loss_bad,
+        )
     return ChannelSpec(
-        delay,
-        link,
-        jitter,
-        loss.model,
-        loss.p,
-        loss.p_good_to_bad,
-        loss.p_bad_to_good,
-        loss.loss_good,
-        loss.loss_bad,
+        delay=delay, link_delay=link, jitter=steps_of(c.jitter, dt, "comms.jitter"), **loss
     )
 
 
 def network_of(built: Built, rng: np.random.Generator) -> Network:
-    off = 1 if built.virtual is not None else 0
-    return Network(built.topology, built.m + off, built.m, built.channel, rng)
+    """The comms layer of a run, its random streams (jitter, loss) drawn from ``rng``."""
+    return Network(built.topology, n_nodes=built.n_nodes, m=built.m, channel=built.channel, rng=rng)
 
 
 # --- controller parameters -----------------------------------------------------------
 
 
 def mu_of(scn: Scenario) -> np.ndarray:
+    """[mu_3..mu_n] of the sigma-process, given or placed from Omega's eigenvalues."""
     c, n = scn.controller, scn.n
     if c.mu is not None:
         if len(c.mu) != n - 2:
@@ -190,7 +216,7 @@ def mu_of(scn: Scenario) -> np.ndarray:
             )
         return np.array(c.mu, dtype=float)
     if c.eigenvalues is not None:
-        from coopsim.theory_math import mu_from_eigenvalues  # scipy: imported when needed
+        from coopsim.model.theory_math import mu_from_eigenvalues  # scipy: imported when needed
 
         if len(c.eigenvalues) != n - 2:
             raise ConfigError(
@@ -206,14 +232,29 @@ def mu_of(scn: Scenario) -> np.ndarray:
     )
 
 
-def virtual_law(scn: Scenario) -> dict | None:
+def alpha_of(scn: Scenario) -> list[float]:
+    """[alpha_3..alpha_n] of the backstepping controllers (48)-(49)."""
+    alpha, n = scn.controller.alpha, scn.n
+    if alpha is None:
+        raise ConfigError(
+            "controller.alpha",
+            f"tracking needs alpha = [alpha_3..alpha_{n}] (n - 2 values > 0)",
+            hint="e.g. alpha: [5.0] for the robots (n = 3)",
+        )
+    if len(alpha) != n - 2:
+        raise ConfigError("controller.alpha", f"needs n - 2 = {n - 2} values", value=alpha)
+    return list(alpha)
+
+
+def virtual_law(scn: Scenario) -> VirtualLaw | None:
+    """The virtual agent's law, or None without one."""
     va = scn.virtual_agent
     if va is None:
         return None
     if scn.problem == "tracking":
-        return {"law": "tracking"}
+        return VirtualLaw("tracking")
     if va.law == "fixed":
-        return {"law": "fixed"}
+        return VirtualLaw("fixed")
     for key in ("alpha10", "alpha20"):
         if getattr(va, key) is None:
             raise ConfigError(
@@ -222,19 +263,50 @@ def virtual_law(scn: Scenario) -> dict | None:
                 hint="Theorem 4 asks alpha1 > alpha10 > gamma and 0 < alpha20 < alpha1",
             )
     q10 = va.q10_0 if va.q10_0 is not None else -scn.controller.beta / scn.controller.gamma
-    return {
-        "law": "decaying",
-        "alpha10": va.alpha10,
-        "alpha20": va.alpha20,
-        "q10_0": q10,
-        "x20_0": va.x20_0,
-    }
+    return VirtualLaw("decaying", alpha10=va.alpha10, alpha20=va.alpha20, q10_0=q10, x20_0=va.x20_0)
+
+
+# --- the reference (Problem 2) --------------------------------------------------------
+
+
+def _need(ref, keys: tuple[str, ...], why: str) -> None:
+    for key in keys:
+        if getattr(ref, key) is None:
+            raise ConfigError(f"reference.{key}", f"is required {why}")
+
+
+def _refuse(ref, keys: tuple[str, ...], why: str) -> None:
+    for key in keys:
+        if getattr(ref, key) is not None:
+            raise ConfigError(f"reference.{key}", why)
+
+
+def reference_of(
+    scn: Scenario, t: np.ndarray, formation: np.ndarray | None
+) -> tuple[ChainedReference | UnicycleReference, ReferenceTable]:
+    """The desired trajectory and its table on the tick times ``t`` (K+1,), integrated to
+    1e-10 before the run so the loop only indexes arrays. Robots give v1d(t), v2d(t) and
+    the desired pose at t = 0 for (59), seen in chained form through (63); chained agents
+    give w1(t), w2(t) and q^d(0) for (3)."""
+    ref = scn.reference
+    if scn.agents.model == "unicycle":
+        _need(ref, ("v1d", "v2d", "pose0"), "for robots: v1d(t), v2d(t) and pose0 of (59)")
+        _refuse(ref, ("w1", "w2", "qd0"), "is for chained agents; robots take v1d, v2d, pose0")
+        reference = UnicycleReference(str(ref.v1d), str(ref.v2d), ref.pose0, offsets=formation)
+    else:
+        _need(ref, ("w1", "w2"), "for chained agents: w1(t), w2(t) of (3)")
+        _refuse(ref, ("v1d", "v2d", "pose0"), "is for robots; chained agents take w1, w2, qd0")
+        qd0 = ref.qd0 if ref.qd0 is not None else [0.0] * scn.n
+        reference = ChainedReference(scn.n, str(ref.w1), str(ref.w2), qd0)
+    return reference, reference.tabulate(t)
 
 
 # --- the whole build -----------------------------------------------------------------
 
 
 def build(scn: Scenario) -> Built:
+    """Everything a run of ``scn`` needs, checked across fields (ConfigError naming the
+    field); nothing is simulated here."""
     dt = scn.control_step
     steps = steps_of(scn.duration, dt, "duration")
     graphs, topo = topology_of(scn)
@@ -249,10 +321,12 @@ def build(scn: Scenario) -> Built:
     else:
         initial = np.array(a.initial_states, dtype=float)
         formation = offsets = None
-    if scn.problem == "tracking" and scn.controller.mu is not None:
-        raise ConfigError("controller.mu", "mu is a Problem 1 parameter; tracking uses alpha")
-    mu = mu_of(scn) if scn.problem == "stationary" else None
-    built = Built(
+    reference = table = None
+    if scn.problem == "tracking":
+        if scn.controller.mu is not None:
+            raise ConfigError("controller.mu", "mu is a Problem 1 parameter; tracking uses alpha")
+        reference, table = reference_of(scn, np.arange(steps + 1) * dt, formation)
+    return Built(
         scenario=scn,
         m=scn.m,
         n=scn.n,
@@ -261,26 +335,28 @@ def build(scn: Scenario) -> Built:
         graphs=graphs,
         topology=topo,
         channel=channel_of(scn),
-        mu=mu,
+        mu=mu_of(scn) if scn.problem == "stationary" else None,
+        alpha=alpha_of(scn) if scn.problem == "tracking" else None,
         virtual=virtual_law(scn),
         offsets=offsets,
         formation=formation,
         initial=initial,
+        reference=reference,
+        reference_table=table,
     )
-    if scn.problem == "tracking":
-        from coopsim.tracking_build import attach_reference
-
-        attach_reference(built)
-    return built
 
 
-def controller_of(built: Built):
+def controller_of(built: Built) -> Controller:
+    """The scenario's built-in controller: the sigma-process (Problem 1, Theorems 1-6)
+    or the backstepping tracking law (Problem 2, Theorems 7-12), sampled every dt."""
     scn = built.scenario
     if scn.problem == "stationary":
         from coopsim.control.sigma import SigmaProcessController
 
         c = scn.controller
         return SigmaProcessController(built.n, c.gamma, c.beta, built.mu, built.virtual, built.dt)
-    from coopsim.tracking_build import tracking_controller
+    from coopsim.control.tracking import TrackingController
 
-    return tracking_controller(built)
+    return TrackingController(
+        built.n, built.alpha, built.reference_table, built.virtual is not None, dt=built.dt
+    )

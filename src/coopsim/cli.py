@@ -1,4 +1,4 @@
-"""The ``coopsim`` command line.
+"""The coopsim command line.
 
     coopsim run SCENARIO [--mode kinematic|dynamic] [--out DIR] [--duration S]
                 [--set dotted.key=VALUE ...]
@@ -19,12 +19,21 @@ import json
 import sys
 from pathlib import Path
 
+from coopsim import __version__
+from coopsim.constants import (
+    EXIT_DIVERGED,
+    EXIT_INPUT,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    MODES,
+    default_out,
+    exit_code,
+)
 from coopsim.errors import CoopsimError
 
-EXIT_OK, EXIT_INPUT, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 2, 3, 130
 
-
-def _scenario_args(p: argparse.ArgumentParser) -> None:
+def scenario_args(p: argparse.ArgumentParser) -> None:
+    """SCENARIO, --set and --duration: the arguments every scenario command takes."""
     p.add_argument("scenario", help="scenario YAML file")
     p.add_argument(
         "--set",
@@ -38,41 +47,32 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
 
 
 def parser() -> argparse.ArgumentParser:
+    from coopsim.render import cli as render_cli
+    from coopsim.sweep import cli as sweep_cli
+
     ap = argparse.ArgumentParser(prog="coopsim", description=__doc__.split("\n")[0])
+    ap.add_argument("--version", action="version", version=f"coopsim {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="simulate a scenario and write its output folder")
-    _scenario_args(run)
-    run.add_argument("--mode", choices=["kinematic", "dynamic"], default="kinematic")
+    scenario_args(run)
+    run.add_argument("--mode", choices=MODES, default=MODES[0])
     run.add_argument("--out", type=Path, help="output folder (default renders/<name>/<mode>)")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    _video_options(run)
+    render_cli.add_video_options(run)
     check = sub.add_parser("check", help="the theory report, without simulating")
-    _scenario_args(check)
+    scenario_args(check)
     check.add_argument("--json", action="store_true", help="print the report as JSON")
-    for extra in _extensions():
-        extra.add_to(sub)
+    compare = sub.add_parser("compare", help="run kinematic and dynamic and compare them")
+    scenario_args(compare)
+    compare.add_argument("--out", type=Path, help="output folder (default renders/<name>/compare)")
+    render_cli.add_video_options(compare, name="compare.mp4")
+    render_cli.add_to(sub)
+    sweep_cli.add_to(sub)
     return ap
 
 
-def _video_options(p: argparse.ArgumentParser) -> None:
-    from coopsim.render import cli as rcli
-
-    rcli.add_video_options(p)
-
-
-def _extensions():
-    """Subcommands that live in their own modules (compare, render, sweep)."""
-    mods = []
-    for name in ("coopsim.compare", "coopsim.render.cli", "coopsim.sweep.cli"):
-        try:
-            mods.append(__import__(name, fromlist=["add_to"]))
-        except ModuleNotFoundError as exc:
-            if exc.name is None or not name.startswith(exc.name):
-                raise
-    return mods
-
-
 def load(args):
+    """The scenario of a command: SCENARIO with --set and --duration applied."""
     from coopsim.config import apply_overrides, parse_scenario, read_yaml
 
     data = read_yaml(args.scenario)
@@ -82,29 +82,28 @@ def load(args):
     return parse_scenario(apply_overrides(data, sets), source=args.scenario)
 
 
-def default_out(name: str, mode: str) -> Path:
-    return Path("renders") / name / mode
-
-
 def cmd_run(args) -> int:
-    from coopsim.render import cli as rcli
-    from coopsim.runner import result_table, run_scenario
+    from coopsim.render import cli as render_cli
+    from coopsim.results import result_table
+    from coopsim.runner import run_scenario
 
     scn = load(args)
-    rcli.prepare_video(args)  # picks MUJOCO_GL before a dynamic run imports mujoco
+    render_cli.prepare_video(args)  # picks MUJOCO_GL before a dynamic run imports mujoco
     out = args.out or default_out(scn.name, args.mode)
-    res = run_scenario(scn, args.mode, out, plots_on=False if args.no_plots else None)
+    res = run_scenario(
+        scn,
+        args.mode,
+        out,
+        plots_on=False if args.no_plots else None,
+        echo=lambda line: print(line, flush=True),
+    )
     print(result_table(res.summary))
     print(f"  output: {out}")
     if args.video and res.summary["status"] != "interrupted":
         from coopsim.render import render_video
 
-        print(f"  video: {render_video(out, **rcli.video_kwargs(args))}")
-    return status_code(res.summary["status"])
-
-
-def status_code(status: str) -> int:
-    return {"completed": EXIT_OK, "diverged": EXIT_DIVERGED}.get(status, EXIT_INTERRUPTED)
+        print(f"  video: {render_video(out, **render_cli.video_kwargs(args))}")
+    return exit_code(res.summary["status"])
 
 
 def cmd_check(args) -> int:
@@ -121,11 +120,42 @@ def cmd_check(args) -> int:
     return EXIT_INPUT if failed(rep) and scn.checks.enforce else EXIT_OK
 
 
+def cmd_compare(args) -> int:
+    from coopsim.analysis.compare import table
+    from coopsim.render import cli as render_cli
+    from coopsim.runner import run_compare
+
+    scn = load(args)
+    render_cli.prepare_video(args)
+    out = args.out or default_out(scn.name, "compare")
+    cmp = run_compare(scn, out)
+    print(table(cmp))
+    print(f"  output: {out}")
+    if "interrupted" in cmp["status"].values():
+        return EXIT_INTERRUPTED
+    if args.video:
+        from coopsim.render import render_side_by_side
+
+        path = render_side_by_side(
+            out / "kinematic",
+            out / "dynamic",
+            out / "compare.mp4",
+            labels=("kinematic", "dynamic"),
+            **render_cli.video_kwargs(args),
+        )
+        print(f"  video: {path}")
+    bad = [s for s in cmp["status"].values() if s != "completed"]
+    return EXIT_DIVERGED if bad else EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
+    from coopsim.render import cli as render_cli
+    from coopsim.sweep import cli as sweep_cli
+
     args = parser().parse_args(argv)
-    handlers = {"run": cmd_run, "check": cmd_check}
-    for ext in _extensions():
-        handlers.update(ext.handlers())
+    handlers = {"run": cmd_run, "check": cmd_check, "compare": cmd_compare}
+    handlers.update(render_cli.handlers())
+    handlers.update(sweep_cli.handlers())
     try:
         return handlers[args.command](args)
     except CoopsimError as exc:

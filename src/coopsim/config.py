@@ -3,7 +3,7 @@
 A scenario file is loaded into :class:`Scenario` (pydantic v2, ``extra="forbid"``,
 strict types). Every mistake becomes a :class:`~coopsim.errors.ConfigError` that names
 the field path, the value found and a hint. Cross-field checks (node numbers in range,
-delay a whole number of control steps, ...) live in :mod:`coopsim.validate`.
+delay a whole number of control steps, ...) are made by :mod:`coopsim.build`.
 
 Agents are numbered 1..m in files (0 is the virtual agent), 0..m-1 in code.
 """

@@ -1,30 +1,31 @@
-"""Run a scenario end to end: build, check the theory, simulate, write the outputs.
-
-The output folder holds ``summary.json`` (status, final states, metrics, theory, the
-resolved scenario), ``trajectory.npz`` (time, states, inputs, extras) and the plots.
-A diverged or interrupted run writes them too, marked by ``status``.
-"""
+"""Run a scenario end to end: build, check the theory, simulate, write the outputs
+(:mod:`coopsim.results`)."""
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from coopsim import metrics, plots
 from coopsim.build import Built, build, controller_of, network_of
-from coopsim.config import Scenario, scenario_dict
+from coopsim.config import Scenario
+from coopsim.constants import MODES
+from coopsim.errors import ConfigError
+from coopsim.results import metric_series, summarize, write_outputs
 from coopsim.sim.loop import Outcome, simulate
-from coopsim.sim.plants import ChainedAgents, UnicycleAgents, kinematic_chained, kinematic_unicycle
+from coopsim.sim.plants import (
+    ChainedAgents,
+    Plant,
+    UnicycleAgents,
+    kinematic_chained,
+    kinematic_unicycle,
+)
 from coopsim.theory import enforce, report
 
-MODES = ("kinematic", "dynamic")
 
-
-@dataclass
+@dataclass(frozen=True)
 class Result:
     built: Built
     outcome: Outcome
@@ -36,11 +37,11 @@ class Result:
 
 
 def make_plant(built: Built, mode: str, rng: np.random.Generator):
-    scn = built.scenario
-    if scn.agents.model == "chained":
+    """(plant, agent model) for ``mode`` (one of MODES); ``rng`` feeds the plant's noise."""
+    if mode not in MODES:
+        raise ConfigError("--mode", f"must be one of {', '.join(MODES)}", value=mode)
+    if built.scenario.agents.model == "chained":
         if mode == "dynamic":
-            from coopsim.errors import ConfigError
-
             raise ConfigError(
                 "agents.model",
                 "dynamic mode needs wheeled robots (unicycle agents)",
@@ -51,185 +52,88 @@ def make_plant(built: Built, mode: str, rng: np.random.Generator):
     agents = UnicycleAgents(built.offsets)
     if mode == "kinematic":
         return kinematic_unicycle(built.initial, built.dt), agents
-    from coopsim.physics.bridge import dynamic_plant
+    from coopsim.physics.from_scenario import dynamic_plant
 
-    return dynamic_plant(built, rng), agents
+    plant: Plant = dynamic_plant(built, rng)
+    return plant, agents
 
 
 def simulate_built(built: Built, mode: str = "kinematic") -> tuple[Outcome, float]:
     """Simulate a built scenario; the RNG streams are children of the scenario seed.
-
-    The plant's own description (the dynamic plant's wheel loop) lands in
-    ``outcome.plant``."""
+    Returns the outcome (with the plant's description) and the loop's wall time in s."""
     seeds = np.random.SeedSequence(built.scenario.seed).spawn(2)
     comms_rng, plant_rng = (np.random.default_rng(s) for s in seeds)
     plant, agents = make_plant(built, mode, plant_rng)
-    controller = controller_of(built)
     network = network_of(built, comms_rng)
     t0 = time.perf_counter()
     out = simulate(
         plant,
         agents,
-        controller,
+        controller_of(built),
         network,
-        built.steps,
-        built.dt,
-        built.scenario.output.divergence_bound,
+        steps=built.steps,
+        dt=built.dt,
+        bound=built.scenario.output.divergence_bound,
     )
     wall = time.perf_counter() - t0
-    out.plant = plant.describe() if hasattr(plant, "describe") else {}
+    out.plant = plant.describe()
     return out, wall
-
-
-def reference_arrays(built: Built, k: int) -> dict:
-    """The tabulated reference up to tick k (tracking scenarios)."""
-    return {name: arr[: k + 1] for name, arr in built.table.items()}
-
-
-def metric_series(built: Built, arrays: dict) -> dict:
-    ref = reference_arrays(built, len(arrays["t"]) - 1)
-    return metrics.series(
-        arrays,
-        offsets=built.formation if built.scenario.agents.model == "unicycle" else None,
-        c=built.c_predicted,
-        qd=ref.get("qd"),
-        desired_pose=ref.get("pose"),
-    )
-
-
-def summarize(
-    built: Built, outcome: Outcome, theory: dict, mode: str, wall: float, arrays: dict, named: dict
-) -> dict:
-    scn = built.scenario
-    t = arrays["t"]
-    final_q = arrays["q"][-1]
-    out = {
-        "scenario": scn.name,
-        "mode": mode,
-        "status": outcome.status,
-        "t_end": float(outcome.t_end),
-        "final_chained": final_q.tolist(),
-        "metrics": metrics.summarize(t, named, scn.output.tolerance),
-        "theory": theory,
-        "wall_time_s": wall,
-        "real_time_factor": float(outcome.t_end / wall) if wall > 0 else None,
-    }
-    if outcome.status != "completed":
-        out["cause"] = outcome.cause
-        if outcome.robot is not None:
-            out["robot"] = outcome.robot
-    if scn.agents.model == "unicycle":
-        out["final_poses"] = arrays["state"][-1].tolist()
-    if outcome.plant:
-        out["plant"] = outcome.plant
-    extras = {k[6:]: v for k, v in arrays.items() if k.startswith("extra_")}
-    if extras:
-        out["saturation"] = saturation(extras)
-    out["resolved_scenario"] = scenario_dict(scn)
-    return out
-
-
-def saturation(extras: dict) -> dict:
-    """Per robot, the fraction of steps each wheel's torque or speed was at its limit."""
-    out = {}
-    for key in ("torque_saturated", "speed_saturated"):
-        if key in extras and len(extras[key]):
-            out[key] = extras[key].mean(axis=0).tolist()
-    return out
 
 
 def run_scenario(
     scn: Scenario,
     mode: str = "kinematic",
     out_dir: Path | None = None,
+    *,
     plots_on: bool | None = None,
+    echo=None,
 ) -> Result:
-    """Build, check (raising AssumptionError unless checks are off), simulate, write."""
+    """Build, check (raising AssumptionError unless checks are off), simulate, write.
+
+    ``echo`` (print, say) gets the run's banner before the loop starts."""
     built = build(scn)
     theory = report(built)
     enforce(theory, scn.checks.enforce)
-    if "c_predicted" in theory:
-        built.c_predicted = np.array(theory["c_predicted"])
+    if echo is not None:
+        echo(banner(built, theory, mode))
     outcome, wall = simulate_built(built, mode)
     arrays = outcome.record.arrays()
-    named = metric_series(built, arrays)
-    summary = summarize(built, outcome, theory, mode, wall, arrays, named)
+    c = theory.get("c_predicted")
+    named = metric_series(built, arrays, None if c is None else np.array(c))
+    summary = summarize(
+        built, outcome, theory=theory, mode=mode, wall=wall, arrays=arrays, named=named
+    )
     if out_dir is not None:
+        plots = scn.output.plots if plots_on is None else plots_on
         write_outputs(
-            Path(out_dir),
-            built,
-            summary,
-            arrays,
-            named,
-            scn.output.plots if plots_on is None else plots_on,
+            Path(out_dir), built, summary=summary, arrays=arrays, named=named, with_plots=plots
         )
     return Result(built, outcome, theory, summary, arrays, named, wall)
 
 
-def write_outputs(
-    out: Path, built: Built, summary: dict, arrays: dict, named: dict, with_plots: bool
-) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    ref = reference_arrays(built, len(arrays["t"]) - 1)
-    np.savez_compressed(
-        out / "trajectory.npz",
-        **arrays,
-        **{f"ref_{k}": v for k, v in ref.items()},
-        **{f"metric_{k}": v for k, v in named.items()},
-        **({"formation": built.formation} if built.formation is not None else {}),
+def banner(built: Built, theory: dict, mode: str) -> str:
+    """One line saying what is about to run: scenario, mode, theorem, horizon, tau*."""
+    scn = built.scenario
+    text = (
+        f"running {scn.name} ({mode}): {theory.get('theorem') or 'no theorem'}, "
+        f"{scn.duration:g} s in {built.steps} ticks of {built.dt:g} s"
     )
-    (out / "summary.json").write_text(json.dumps(finite_json(summary), indent=2, allow_nan=False))
-    if not with_plots:
-        return
-    name = built.scenario.name
-    status = "" if summary["status"] == "completed" else f" [{summary['status']}]"
-    if built.scenario.agents.model == "unicycle":
-        plots.plot_paths(
-            out / "paths.png", arrays["state"], built.formation, name + status, ref.get("pose")
-        )
-    else:
-        plots.plot_chained(
-            out / "states.png", arrays["t"], arrays["q"], name + status, ref.get("qd")
-        )
-    plots.plot_errors(
-        out / "errors.png", arrays["t"], named, name + status, built.scenario.output.tolerance
-    )
+    if "tau_star" in theory:
+        text += f", tau* = {theory['tau_star']:.4g} s"
+    return text
 
 
-def finite_json(x):
-    """``x`` with every non-finite float replaced by None (strict JSON has no NaN)."""
-    if isinstance(x, dict):
-        return {k: finite_json(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [finite_json(v) for v in x]
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
+def run_compare(scn: Scenario, out: Path) -> dict:
+    """Run ``scn`` kinematically into ``out/kinematic`` and on MuJoCo into ``out/dynamic``,
+    then write ``comparison.json`` and ``comparison.png``; returns the comparison."""
+    from coopsim.analysis.compare import compare_results, plot_comparison
+    from coopsim.results import write_json
 
-
-def result_table(summary: dict) -> str:
-    """A short human-readable table of a run's numbers."""
-    lines = [
-        f"scenario {summary['scenario']} ({summary['mode']}): {summary['status']} "
-        f"at t = {summary['t_end']:.4g} s",
-    ]
-    if summary.get("cause"):
-        lines.append(f"  cause: {summary['cause']}")
-    th = summary["theory"]
-    lines.append(
-        f"  theory: {th.get('theorem') or 'none'}"
-        + (f", tau* = {th['tau_star']:.4g} s" if "tau_star" in th else "")
-    )
-    lines.append(f"  {'metric':<18} {'final':>12} {'max':>12} {'t to tol':>10}")
-    for name, v in summary["metrics"].items():
-        tt = v["time_to_tolerance"]
-        lines.append(
-            f"  {name:<18} {v['final']:>12.4g} {v['max']:>12.4g} "
-            f"{'never' if tt is None else f'{tt:.2f}':>10}"
-        )
-    if summary.get("real_time_factor"):
-        lines.append(
-            f"  wall time {summary['wall_time_s']:.3g} s "
-            f"({summary['real_time_factor']:.0f}x real time)"
-        )
-    return "\n".join(lines)
+    kin = run_scenario(scn, "kinematic", out / "kinematic")
+    if kin.summary["status"] == "interrupted":
+        raise KeyboardInterrupt  # its outputs are written; do not start the dynamic run
+    dyn = run_scenario(scn, "dynamic", out / "dynamic")
+    cmp = compare_results(kin, dyn)
+    write_json(out / "comparison.json", cmp)
+    plot_comparison(out / "comparison.png", kin, dyn, f"{scn.name}: kinematic vs dynamic")
+    return cmp

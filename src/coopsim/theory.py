@@ -20,7 +20,12 @@ import numpy as np
 
 from coopsim.build import Built
 from coopsim.errors import AssumptionError
-from coopsim.theory_math import omega_matrix, predicted_limit_theorem1, tau_star, tau_star_linear
+from coopsim.model.theory_math import (
+    omega_matrix,
+    predicted_limit_theorem1,
+    tau_star,
+    tau_star_linear,
+)
 
 THEOREMS = {
     ("stationary", "fixed", False, False): "Theorem 1",
@@ -79,7 +84,6 @@ def report(built: Built) -> dict:
     out: dict = {"theorem": theorem, "problem": scn.problem, "assumptions": [], "notes": notes}
     items = out["assumptions"]
     graphs = built.graphs
-    c = scn.controller
 
     if graphs:
         lam2 = [g.lambda2() for g in graphs]
@@ -141,8 +145,6 @@ def report(built: Built) -> dict:
         _problem1(built, out, items, kind, virtual, delayed)
     else:
         _problem2(built, out, items, delayed)
-    if c.beta == 0:
-        items.append(_item("beta != 0", False, "eq. (7)"))
     return out
 
 
@@ -189,7 +191,7 @@ def _problem1(built, out, items, kind, virtual, delayed):
                 f"gamma = {c.gamma}, min lambda2((L+L^T)/2) = {ls:.6g}",
             )
         )
-    if virtual and kind == "switching" and built.virtual["law"] == "fixed":
+    if virtual and kind == "switching" and built.virtual.kind == "fixed":
         a1 = scn.virtual_agent.weight
         # xi = q1 + (beta/gamma) e^{-gamma t} obeys xi' = -(L + alpha1 I) xi with L balanced,
         # so it decays at rate alpha1; Lemma 4 needs e^{gamma t} xi -> 0
@@ -200,15 +202,14 @@ def _problem1(built, out, items, kind, virtual, delayed):
                 f"alpha1 = {a1}, gamma = {c.gamma}",
             )
         )
-    if virtual and built.virtual["law"] == "decaying":
+    if virtual and built.virtual.kind == "decaying":
         v, a1 = built.virtual, scn.virtual_agent.weight
-        ok = a1 > v["alpha10"] > c.gamma > 0 and 0 < v["alpha20"] < a1
+        ok = a1 > v.alpha10 > c.gamma > 0 and 0 < v.alpha20 < a1
         items.append(
             _item(
                 "alpha1 > alpha10 > gamma > 0, 0 < alpha20 < alpha1",
                 ok,
-                f"alpha1 = {a1}, alpha10 = {v['alpha10']}, gamma = {c.gamma}, "
-                f"alpha20 = {v['alpha20']}",
+                f"alpha1 = {a1}, alpha10 = {v.alpha10}, gamma = {c.gamma}, alpha20 = {v.alpha20}",
             )
         )
         # Lemma 4 needs beta u1/eta -> beta, i.e. e^{gamma t} (q1_j - q10) -> 0. With
@@ -219,7 +220,7 @@ def _problem1(built, out, items, kind, virtual, delayed):
         # virtual agent of eq. 19-20) gives beta' = beta. For n = 3, Omega and
         # Omega(beta') cannot both be Hurwitz (their mu_3 conditions have opposite
         # signs): the printed Theorem 4 fails there; see scenarios/theorem4_*.yaml.
-        exact = np.isclose(v["alpha10"], c.gamma) and np.isclose(v["q10_0"], -c.beta / c.gamma)
+        exact = np.isclose(v.alpha10, c.gamma) and np.isclose(v.q10_0, -c.beta / c.gamma)
         if not exact:
             b2 = -c.beta * c.gamma / (a1 - c.gamma)
             eig2 = np.linalg.eigvals(omega_matrix(c.gamma, b2, built.mu))
@@ -250,10 +251,9 @@ def _problem1(built, out, items, kind, virtual, delayed):
                     f"tau = {tau}, tau* = {ts:.6g} (lambda_max = {lam:.6g})",
                 )
             )
-    hurwitz = bool((eig.real < 0).all())
-    if not hurwitz:
-        pass  # no limit exists (Lemma 4); the failed check above says so
-    elif built.graphs and kind == "fixed" and built.graphs[0].has_spanning_tree():
+    if not (eig.real < 0).all():
+        return  # no limit exists (Lemma 4); the failed check above says so
+    if built.graphs and kind == "fixed" and built.graphs[0].has_spanning_tree():
         if virtual:
             out["c_predicted"] = [0.0] * built.n
         else:
@@ -274,15 +274,13 @@ def _problem1(built, out, items, kind, virtual, delayed):
 def _chained0(built) -> np.ndarray:
     if built.scenario.agents.model == "chained":
         return built.initial
-    from coopsim.chained import poses_to_chained
+    from coopsim.model.chained import poses_to_chained
 
     return poses_to_chained(built.initial, built.offsets)
 
 
 def _problem2(built, out, items, delayed):
-    from coopsim.tracking_build import tracking_report
-
-    tracking_report(built, out, items)
+    _assumptions_5_6(built, out, items)
     if delayed and built.graphs:
         lam = out["lambda_max"]
         ts = tau_star_linear(lam)
@@ -295,6 +293,36 @@ def _problem2(built, out, items, delayed):
                 f"tau = {tau}, tau* = {ts:.6g}",
             )
         )
+
+
+def _assumptions_5_6(built, out: dict, items: list) -> None:
+    """Assumptions 5 and 6 over the horizon (Section IV), added to the report."""
+    from coopsim.model.reference import assumption5, assumption6
+
+    scn = built.scenario
+    a5 = assumption5(built.reference_table.qd)
+    out["assumption5_max_abs_qd"] = a5.max_abs.tolist()
+    items.append(
+        _item(
+            "q^d bounded over the horizon (Assumption 5)",
+            None,
+            f"max |q_i^d|, i = 2..n-1: {np.round(a5.max_abs, 4).tolist()} (reported; "
+            "Remark 17 relaxes it to sub-exponential growth)",
+        )
+    )
+    T = scn.reference.window or 2 * np.pi
+    w1 = built.reference.w1.derivatives(0)[0]
+    a6 = assumption6(w1, built.n, scn.duration, T)
+    out["assumption6"] = {"T": a6.T, "delta": a6.delta, "t_worst": a6.t_worst}
+    field = "reference.v2d" if scn.agents.model == "unicycle" else "reference.w1"
+    items.append(
+        _item(
+            "w1 persistently exciting (Assumption 6)",
+            a6.holds,
+            f"min over t of int_t^(t+T) w1^(2n-4) = {a6.delta:.4g} with T = {a6.T:.4g} s "
+            f"(worst window at t = {a6.t_worst:.4g} s; set by {field}, window by reference.window)",
+        )
+    )
 
 
 def failed(rep: dict) -> list[dict]:

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from coopsim.control.base import VirtualLaw
+
 
 class SigmaProcessController:
     """Theorems 1-6, vectorised over agents. ``mu`` = [mu_3, ..., mu_n]."""
@@ -34,7 +36,13 @@ class SigmaProcessController:
     n_message = 2
 
     def __init__(
-        self, n: int, gamma: float, beta: float, mu, virtual: dict | None = None, hold: float = 0.0
+        self,
+        n: int,
+        gamma: float,
+        beta: float,
+        mu,
+        virtual: VirtualLaw | None = None,
+        hold: float = 0.0,
     ):
         self.n = n
         gh = gamma * hold
@@ -69,11 +77,9 @@ class SigmaProcessController:
         v = self.virtual
         if v is None:
             return None
-        if v["law"] == "fixed":
+        if v.kind == "fixed":
             return np.array([-self.beta / self.gamma * np.exp(-self.gamma * t), 0.0])
-        return np.array(
-            [v["q10_0"] * np.exp(-v["alpha10"] * t), v["x20_0"] * np.exp(-v["alpha20"] * t)]
-        )
+        return np.array([v.q10_0 * np.exp(-v.alpha10 * t), v.x20_0 * np.exp(-v.alpha20 * t)])
 
     def control(self, t: float, q: np.ndarray, r: np.ndarray) -> np.ndarray:
         eta = self.eta(t)

@@ -25,7 +25,7 @@ import numpy as np
 
 from coopsim.control.backstepping import Backstepping
 from coopsim.errors import ConfigError
-from coopsim.reference import ReferenceTable
+from coopsim.model.reference import ReferenceTable
 
 
 class TrackingController:

@@ -1,31 +1,3 @@
-"""From a built scenario to the MuJoCo plant: robot parameters, world, plant."""
+"""Moved to :mod:`coopsim.physics.from_scenario`; this alias goes away in coopsim 0.3."""
 
-from __future__ import annotations
-
-import numpy as np
-
-from coopsim.physics.plant import DynamicPlant
-from coopsim.physics.robot import RobotParams
-from coopsim.physics.world import build_world
-
-
-def robot_params(scenario) -> RobotParams:
-    """The default robot with the scenario's ``robot:`` overrides applied."""
-    given = {k: v for k, v in scenario.robot.model_dump().items() if v is not None}
-    return RobotParams.from_mapping(given)
-
-
-def dynamic_plant(built, rng: np.random.Generator) -> DynamicPlant:
-    scn = built.scenario
-    phys = scn.physics
-    path = built.table["pose"][:, :2] if "pose" in built.table else None
-    world = build_world(
-        built.initial,
-        robot_params(scn),
-        scale=phys.scale,
-        path=path,
-        physics_step=phys.timestep,
-        collide_robots=phys.collide_robots,
-    )
-    noise = (phys.pose_noise, phys.heading_noise)
-    return DynamicPlant(world, built.dt, phys.timestep, pose_noise_std=noise, rng=rng)
+from coopsim.physics.from_scenario import *  # noqa: F403

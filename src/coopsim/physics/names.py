@@ -23,11 +23,7 @@ RIGHT_WHEEL = "right_wheel"
 LEFT_MOTOR = "left_motor"
 RIGHT_MOTOR = "right_motor"
 AXLE_SITE = "axle"  # midpoint of the wheel axle: the point (x_j, y_j) of eq. (56)
-LEFT_TYRE = "left_tyre"  # collision geoms
-RIGHT_TYRE = "right_tyre"
-HULL = "hull"
 ROBOT_CLASS = "diffdrive"  # the robot's top default class
-CASTERS = ("caster_rear", "caster_front")
 
 # Names the world builder adds.
 FLOOR = "floor"

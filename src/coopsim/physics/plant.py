@@ -41,6 +41,7 @@ import numpy as np
 from coopsim.errors import ConfigError, DivergedError
 from coopsim.physics.robot import RobotParams
 from coopsim.physics.world import World
+from coopsim.sim.plants import Plant
 
 TIPPED_UP_Z = 0.5  # chassis up-axis z-component below this: tipped over
 FLY_HEIGHT = 0.5  # m above the axle height: the robot has left the floor
@@ -67,7 +68,7 @@ def check_divisible(control_step: float, physics_step: float) -> int:
     return k
 
 
-class DynamicPlant:
+class DynamicPlant(Plant):
     """m robots in MuJoCo. ``state()`` -> (m, 3) poses, ``step(v)`` with v = (v1, v2).
 
     world         from :func:`coopsim.physics.world.build_world`; the plant works on its

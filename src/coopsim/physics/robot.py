@@ -89,10 +89,6 @@ class RobotParams:
             )
         return cls(**values)
 
-    def wheel_speed_max(self) -> float:
-        """Top forward speed in m/s: r * wheel_speed_limit."""
-        return self.wheel_radius * self.wheel_speed_limit
-
 
 def import_mjcf():
     """Import ``dm_control.mjcf`` without letting dm_control probe X11/GLFW.

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from coopsim.constants import EXIT_OK
 from coopsim.render import gl as glmod
 from coopsim.render.camera import CAMERAS
 from coopsim.render.options import OVERLAYS, QUALITIES
@@ -75,9 +76,10 @@ def add_to(subparsers) -> None:
     )
 
 
-def add_video_options(parser: argparse.ArgumentParser) -> None:
-    """``--video`` and the rendering options prefixed ``--video-`` (and ``--gl``)."""
-    parser.add_argument("--video", action="store_true", help="also render the run into video.mp4")
+def add_video_options(parser: argparse.ArgumentParser, name: str = "video.mp4") -> None:
+    """``--video`` and the rendering options prefixed ``--video-`` (and ``--gl``);
+    ``name`` is the file the command writes."""
+    parser.add_argument("--video", action="store_true", help=f"also render the run into {name}")
     _add(parser, "video-")
     parser.add_argument("--gl", choices=glmod.BACKENDS, help="OpenGL backend for --video")
 
@@ -117,7 +119,7 @@ def cmd_render(args) -> int:
         name = args.out.resolve() if args.out is not None else "video.mp4"
         path = render_video(out_dir, name=name, **kw)
     print(f"  {'still' if args.still is not None else 'video'}: {path}")
-    return 0
+    return EXIT_OK
 
 
 def handlers() -> dict:

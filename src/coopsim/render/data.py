@@ -4,7 +4,7 @@ Pure numpy (no mujoco, no OpenGL): :func:`load_run` reads an output folder
 (``summary.json`` + ``trajectory.npz``, see :mod:`coopsim.runner`), rebuilds the
 communication graphs from the resolved scenario, and :class:`Sampler` gives the state
 shown in each frame. Positions are scenario units here; the scene multiplies them by
-``Run.scale`` (metres per unit).
+``SavedRun.scale`` (metres per unit).
 
 Sampling. Frame i of a video at ``fps`` frames per second and playback ``speed``
 (simulated seconds per video second) shows simulated time ``t_i = i * speed / fps``,
@@ -31,7 +31,7 @@ MIN_TRAIL_SEGMENTS = 20  # per robot, whatever the number of robots
 
 
 @dataclass(frozen=True)
-class Run:
+class SavedRun:
     """One finished run (scenario units, radians, seconds)."""
 
     out_dir: Path
@@ -51,7 +51,7 @@ class Run:
     robot: dict  # robot parameter overrides (RobotParams fields)
     edge_sets: list[tuple[np.ndarray, np.ndarray]]  # per graph index: (src, dst) nodes
     node_offset: int  # 1 when node 0 is the virtual agent, else 0
-    proximity: object | None  # coopsim.comms.ProximityTopology, for proximity runs
+    proximity: object | None  # coopsim.sim.comms.ProximityTopology, for proximity runs
     n_graphs: int
 
     @property
@@ -63,7 +63,7 @@ class Run:
         return float(self.t[-1])
 
 
-def load_run(out_dir: str | Path) -> Run:
+def load_run(out_dir: str | Path) -> SavedRun:
     """Read a run's output folder; RenderError if it cannot be shown (chained, broken)."""
     out = Path(out_dir)
     summary_path, traj_path = out / "summary.json", out / "trajectory.npz"
@@ -101,7 +101,7 @@ def load_run(out_dir: str | Path) -> Run:
     if k_ok == 0:
         raise RenderError(f"{traj_path}: the first recorded pose is not finite; nothing to show")
     graphs, topology = topology_of(scn)
-    return Run(
+    return SavedRun(
         out_dir=out,
         name=scn.name,
         mode=str(summary.get("mode", "?")),
@@ -188,9 +188,9 @@ class FrameState:
 
 
 class Sampler:
-    """Samples a :class:`Run` at arbitrary times (see the module docstring)."""
+    """Samples a :class:`SavedRun` at arbitrary times (see the module docstring)."""
 
-    def __init__(self, run: Run, wheel_radius: float, half_track: float, trail_segments=120):
+    def __init__(self, run: SavedRun, wheel_radius: float, half_track: float, trail_segments=120):
         """``trail_segments``: at most this many line segments per robot's trail."""
         self.run = run
         self._wheels = wheel_angles(run.poses, run.scale, wheel_radius, half_track)

@@ -15,13 +15,13 @@ import numpy as np
 from coopsim.render import data as rdata
 from coopsim.render import gl as glmod
 from coopsim.render import text as rtext
-from coopsim.render.options import OVERLAYS, Options, options
+from coopsim.render.options import Options, options
 
 TRAIL_SEGMENTS = {"preview": 120, "final": 400}  # per robot, at most
 
 
 class Panel:
-    """One run in the picture: its Run (at the shown scale), Sampler and RunScene."""
+    """One run in the picture: its SavedRun (at the shown scale), Sampler and RunScene."""
 
     def __init__(self, out_dir, opts: Options, backend: str, label: str | None = None):
         from coopsim.render.scene import RunScene
@@ -135,21 +135,10 @@ def times_of(panels: list[Panel], opts: Options) -> np.ndarray:
     return rdata.frame_times(t_end, opts.fps, opts.speed)
 
 
-def iter_frames(
-    out_dir,
-    *,
-    quality="preview",
-    width=640,
-    height=480,
-    fps=30,
-    camera="follow",
-    overlays=OVERLAYS,
-    speed=1.0,
-    scale=None,
-    gl=None,
-) -> Iterator[np.ndarray]:
-    """The frames render_video would encode, as (H, W, 3) uint8 arrays (copies)."""
-    opts = options(quality, width, height, fps, camera, overlays, speed, scale)
+def iter_frames(out_dir, *, gl=None, **view) -> Iterator[np.ndarray]:
+    """The frames render_video would encode, as (H, W, 3) uint8 arrays (copies);
+    ``view`` as for :func:`coopsim.render.render_video`."""
+    opts = options(**view)
     panels = open_panels([out_dir], [None], opts, gl)
     try:
         for frame in frames(panels, times_of(panels, opts), opts):

@@ -38,7 +38,18 @@ def options(
     speed=1.0,
     scale=None,
 ) -> Options:
-    """Check the options; ConfigError naming the bad one. Odd sizes are rounded down."""
+    """Check the view options; ConfigError naming the bad one. Odd sizes are rounded down.
+
+    quality   "preview" (no shadows, reflections or multisampling; fast x264 preset)
+              or "final" (shadows, reflections, 4x multisampling, crf 18)
+    width, height  pixels
+    fps       frames per second; ``speed`` simulated seconds per video second
+    camera    "follow" (keeps the group in view) or "top" (fixed, top-down)
+    overlays  any of "trails", "formation", "trajectory", "edges", "text"
+    scale     metres per scenario unit to show the run at (default: the scenario's
+              physics.scale, the size dynamic runs simulate; a larger one spreads
+              robots that overlap at the physical size, for kinematic runs)
+    """
     if quality not in QUALITIES:
         raise ConfigError("quality", f"must be one of {', '.join(QUALITIES)}", value=quality)
     if camera not in CAMERAS:

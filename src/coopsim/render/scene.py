@@ -35,7 +35,7 @@ from coopsim.physics.robot import RobotParams
 from coopsim.physics.world import build_world
 from coopsim.render import gl
 from coopsim.render.camera import ROBOT_RADIUS
-from coopsim.render.data import FrameState, Run, robot_colors
+from coopsim.render.data import FrameState, SavedRun, robot_colors
 from coopsim.render.options import OVERLAYS
 
 BODY_MATERIAL = "body"  # the robot's plates in models/diffdrive/robot.xml
@@ -76,7 +76,7 @@ _EYE = np.eye(3).ravel()
 _ZERO3 = np.zeros(3)
 
 
-def floor_half(run: Run, scale: float) -> np.ndarray:
+def floor_half(run: SavedRun, scale: float) -> np.ndarray:
     """Half extents (m) of a floor, centred as build_world centres it, under every pose."""
     pts0 = run.poses[0, :, :2] * scale
     centre = (pts0.min(axis=0) + pts0.max(axis=0)) / 2
@@ -91,7 +91,7 @@ class RunScene:
 
     def __init__(
         self,
-        run: Run,
+        run: SavedRun,
         *,
         backend: str,
         width: int,

@@ -12,7 +12,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from coopsim.render.data import FrameState, Run
+from coopsim.render.data import FrameState, SavedRun
 
 
 class _Atlas:
@@ -50,7 +50,7 @@ def font_size(height: int) -> int:
     return int(np.clip(round(height / 32), 8, 28))
 
 
-def graph_label(run: Run, fs: FrameState) -> str:
+def graph_label(run: SavedRun, fs: FrameState) -> str:
     if fs.graph < 0:
         n = int(np.sum(fs.edges[0] >= run.node_offset))  # agent-to-agent links only
         return f"proximity graph ({n} links)"
@@ -59,7 +59,7 @@ def graph_label(run: Run, fs: FrameState) -> str:
     return "fixed graph"
 
 
-def status_line(run: Run, fs: FrameState, label: str | None = None) -> str:
+def status_line(run: SavedRun, fs: FrameState, label: str | None = None) -> str:
     """'t =  12.30 s | graph G2 of 2 | delay 0.1 s | formation error 1.23'."""
     parts = [label] if label else []
     parts.append(f"t = {fs.t:6.2f} s")

@@ -17,17 +17,16 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import time
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from coopsim.errors import ConfigError, RenderError
+from coopsim.progress import progress_bar
 from coopsim.render import data as rdata
 from coopsim.render.frames import frames, open_panels, times_of
-from coopsim.render.options import OVERLAYS, Options, options
+from coopsim.render.options import Options, options
 
 ENCODER = {"preview": ("ultrafast", 25), "final": ("slow", 18)}  # x264 preset, crf
 
@@ -117,19 +116,10 @@ class Mp4Writer:
             self.abort()  # left without commit(): not a finished video
 
 
-def _progress(total: int, progress, desc: str):
-    show = sys.stderr.isatty() if progress is None else bool(progress)
-    if not show:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="frame", desc=desc, file=sys.stderr, leave=False)
-
-
 def _encode(panels, opts: Options, out_path: Path, progress, timings) -> Path:
     times = times_of(panels, opts)
     width = opts.width * len(panels)
-    bar = _progress(len(times), progress, out_path.name)
+    bar = progress_bar(len(times), unit="frame", desc=out_path.name, show=progress)
     stats = {"render_s": 0.0} if timings is None else timings
     stats.setdefault("render_s", 0.0)
     try:
@@ -152,38 +142,24 @@ def _encode(panels, opts: Options, out_path: Path, progress, timings) -> Path:
 def render_video(
     out_dir,
     *,
-    quality: str = "preview",
-    width: int = 640,
-    height: int = 480,
-    fps: float = 30,
-    camera: str = "follow",
-    overlays: Sequence[str] = OVERLAYS,
-    speed: float = 1.0,
-    scale: float | None = None,
-    gl: str | None = None,
     name: str = "video.mp4",
+    gl: str | None = None,
     progress: bool | None = None,
     timings: dict | None = None,
+    **view,
 ) -> Path:
     """Render the finished run in ``out_dir`` into ``out_dir / name``; return its path.
 
-    quality   "preview" (no shadows, reflections or multisampling; fast x264 preset)
-              or "final" (shadows, reflections, 4x multisampling, crf 18)
-    width, height  pixels (odd values are rounded down to even)
-    fps       frames per second; ``speed`` simulated seconds per video second
-    scale     metres per scenario unit to show the run at (default: the scenario's
-              physics.scale, the size dynamic runs simulate; a larger one spreads
-              robots that overlap at the physical size, for kinematic runs)
-    camera    "follow" (keeps the group in view) or "top" (fixed, top-down)
-    overlays  any of "trails", "formation", "trajectory", "edges", "text"
-    gl        "egl" (default, or $MUJOCO_GL) or "osmesa"
+    view      the picture: quality, width, height, fps, camera, overlays, speed, scale
+              (:func:`coopsim.render.options.options` documents and checks them)
     name      file name, or a path (relative names are inside ``out_dir``)
+    gl        "egl" (default, or $MUJOCO_GL) or "osmesa"
     progress  a tqdm bar: None = only when stderr is a terminal
     timings   if a dict, filled with setup_s, render_s, encode_s (time blocked on the
               encoder, which runs in parallel in its own process) and frames
     """
     t0 = time.perf_counter()
-    opts = options(quality, width, height, fps, camera, overlays, speed, scale)
+    opts = options(**view)
     target = check_output_path(Path(out_dir) / name)
     panels = open_panels([out_dir], [None], opts, gl)
     if timings is not None:
@@ -197,25 +173,19 @@ def render_side_by_side(
     out_path,
     labels: tuple[str, str] = ("kinematic", "dynamic"),
     *,
-    quality: str = "preview",
-    width: int = 640,
-    height: int = 480,
-    fps: float = 30,
-    camera: str = "follow",
-    overlays: Sequence[str] = OVERLAYS,
-    speed: float = 1.0,
-    scale: float | None = None,
     gl: str | None = None,
     progress: bool | None = None,
     timings: dict | None = None,
+    **view,
 ) -> Path:
-    """Two runs in one MP4, each ``width`` x ``height``, side by side (2 width wide).
+    """Two runs in one MP4, each ``width`` x ``height``, side by side (2 width wide);
+    ``view`` and the other options as for :func:`render_video`.
 
     Both panels share one camera, fitted to both runs' robots, so positions compare
     directly; a run that ended earlier (diverged) holds its last frame. The labels start
     each panel's text line.
     """
-    opts = options(quality, width, height, fps, camera, overlays, speed, scale)
+    opts = options(**view)
     target = check_output_path(out_path)
     if len(labels) != 2:
         raise ConfigError("labels", "needs two labels, one per run", value=labels)
@@ -223,26 +193,14 @@ def render_side_by_side(
     return _encode(panels, opts, target, progress, timings)
 
 
-def save_frame(
-    out_dir,
-    t: float,
-    path,
-    *,
-    quality: str = "final",
-    width: int = 640,
-    height: int = 480,
-    fps: float = 30,
-    camera: str = "follow",
-    overlays: Sequence[str] = OVERLAYS,
-    scale: float | None = None,
-    gl: str | None = None,
-) -> Path:
+def save_frame(out_dir, t: float, path, *, gl: str | None = None, **view) -> Path:
     """Write the frame at simulated time ``t`` (clipped to the run) as a PNG; return path.
+    ``view`` as for :func:`render_video`, quality "final" unless given.
 
     The follow camera is filtered over the frames before ``t`` at ``fps``, so the still
     matches the video's frame at that time.
     """
-    opts = options(quality, width, height, fps, camera, overlays, 1.0, scale)
+    opts = options(**{"quality": "final", **view})
     out = check_output_path(path)
     if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t) or t < 0:
         raise ConfigError("still", "must be a time >= 0 in seconds", value=t)

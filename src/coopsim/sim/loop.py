@@ -10,6 +10,8 @@
       7. check      state and command finite and within output.divergence_bound
       8. record, then plant.step(c) holds c for dt (the plant checks its own health)
 
+On the first tick the controller's outputs are checked against its declared shapes
+(``n_message``): a ConfigError naming the method and the shape expected.
 A DivergedError or KeyboardInterrupt stops the loop; the record keeps what was done.
 """
 
@@ -19,7 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from coopsim.control.base import Controller, check_output
 from coopsim.errors import DivergedError
+from coopsim.sim.comms import Network
+from coopsim.sim.plants import Plant
 from coopsim.sim.record import Record
 
 
@@ -30,22 +35,36 @@ class Outcome:
     t_end: float
     cause: str = ""
     robot: int | None = None
-    plant: dict | None = None  # the plant's description, filled in by the runner
+    plant: dict | None = None  # the plant's description (Plant.describe())
 
 
-def simulate(plant, agents, controller, network, steps: int, dt: float, bound: float) -> Outcome:
-    """Run ``steps`` control ticks; never raises for divergence or Ctrl-C.
+def simulate(
+    plant: Plant,
+    agents,
+    controller: Controller,
+    network: Network,
+    *,
+    steps: int,
+    dt: float,
+    bound: float,
+) -> Outcome:
+    """Run ``steps`` control ticks of ``dt`` seconds; never raises for divergence or Ctrl-C.
+
+    agents   the agent model (UnicycleAgents or ChainedAgents, coopsim.sim.plants)
+    bound    a state or command beyond it in absolute value ends the run as diverged
 
     The controller sees ``plant.state()`` (a measurement: noisy in dynamic mode with
-    pose noise); the record keeps the true state (``plant.true_state()`` where a plant
-    has one), so metrics, plots and videos show what the robots really did.
+    pose noise); the record keeps ``plant.true_state()``, so metrics, plots and videos
+    show what the robots really did.
     """
-    true_state = getattr(plant, "true_state", None)
-    truth = plant.state() if true_state is None else true_state()
+    truth = plant.true_state()
     q_true = agents.to_chained(truth)
-    rec = Record(steps, plant.m, truth.shape[1], q_true.shape[1], dt)
+    m, n_msg = plant.m, controller.n_message
+    rec = Record(steps, m, truth.shape[1], q_true.shape[1], dt)
     rec.state[0], rec.q[0] = truth, q_true  # tick 0 is kept whatever happens next
-    has_virtual = controller.virtual_message(0.0) is not None
+    virtual = controller.virtual_message(0.0)
+    if virtual is not None:
+        check_output("virtual_message", virtual, (n_msg,))
     k = 0
     try:
         for k in range(steps):
@@ -53,16 +72,17 @@ def simulate(plant, agents, controller, network, steps: int, dt: float, bound: f
             y = plant.state()
             q = agents.to_chained(y)
             msg = controller.message(t, q)
-            if has_virtual:
+            if k == 0:
+                msg = check_output("message", msg, (m, n_msg))
+            if virtual is not None:
                 msg = np.vstack([controller.virtual_message(t), msg])
             r, graph, age = network.exchange(k, msg, y)
             u = controller.control(t, q, r)
+            if k == 0:
+                u = check_output("control", u, (m, 2))
             cmd = agents.to_command(u, q)
-            if true_state is None:
-                truth, q_true = y, q
-            else:
-                truth = true_state()
-                q_true = agents.to_chained(truth)
+            truth = plant.true_state()
+            q_true = q if truth is y else agents.to_chained(truth)
             _check(t, truth, cmd, bound)
             rec.log_step(k, truth, q_true, u, cmd, graph, age)
             plant.step(cmd)
@@ -70,7 +90,7 @@ def simulate(plant, agents, controller, network, steps: int, dt: float, bound: f
             if extras:
                 rec.log_extras(k, extras)
         k = steps
-        truth = plant.state() if true_state is None else true_state()
+        truth = plant.true_state()
         q_true = agents.to_chained(truth)
         _check(k * dt, truth, np.zeros((plant.m, 2)), bound)
         rec.log_final(k, truth, q_true)

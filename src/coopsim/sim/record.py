@@ -9,8 +9,6 @@ and the like). A run that stops early keeps the rows it completed.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 
@@ -63,6 +61,3 @@ class Record:
         }
         out.update({f"extra_{key}": v[:k] for key, v in self.extras.items()})
         return out
-
-    def save(self, path: Path, **more: np.ndarray) -> None:
-        np.savez_compressed(path, **self.arrays(), **more)

@@ -21,7 +21,7 @@ import argparse
 import sys
 from pathlib import Path
 
-EXIT_OK, EXIT_INPUT = 0, 2
+from coopsim.constants import EXIT_INPUT, EXIT_OK, default_out
 
 
 def _exec_args(p: argparse.ArgumentParser) -> None:
@@ -33,7 +33,7 @@ def _exec_args(p: argparse.ArgumentParser) -> None:
 
 
 def add_to(sub) -> None:
-    from coopsim.cli import _scenario_args
+    from coopsim.cli import scenario_args
 
     sw = sub.add_parser(
         "sweep",
@@ -41,7 +41,7 @@ def add_to(sub) -> None:
         description="Run a scenario over a grid (--param) and/or random draws (--random); "
         "one table row per run, with the coopsim run command that reproduces it.",
     )
-    _scenario_args(sw)
+    scenario_args(sw)
     sw.add_argument(
         "--param",
         action="append",
@@ -72,7 +72,7 @@ def add_to(sub) -> None:
         description="Bisection on whole control steps between a stable and an unstable "
         "delay (runs with checks.enforce=false), beside the theoretical tau*.",
     )
-    _scenario_args(dm)
+    scenario_args(dm)
     dm.add_argument("--mode", nargs="+", choices=["kinematic", "dynamic"], default=["kinematic"])
     dm.add_argument("--lo", type=float, default=0.0, help="a stable delay (s), default 0")
     dm.add_argument("--hi", type=float, help="an unstable delay (s), default 2 tau*")
@@ -102,7 +102,7 @@ def cmd_sweep(args) -> int:
         args.seed,
     )
     backend = make_backend(args.backend, args.workers, args.address)
-    out = args.out or Path("renders") / sweep.base_data()["name"] / "sweep"
+    out = args.out or default_out(sweep.base_data()["name"], "sweep")
     print(
         f"sweep {sweep.scenario}: {len(sweep.plan)} runs ({sweep.mode}) on {backend.name} "
         f"with {backend.workers} workers into {out}"
@@ -145,7 +145,7 @@ def cmd_delay_margin(args) -> int:
     scn = parse_scenario(apply_overrides(data, base), source=args.scenario)
     crit = Criterion(args.metric, args.tol)
     backend = make_backend(args.backend, args.workers, args.address)
-    out = args.out or Path("renders") / scn.name / "delay_margin"
+    out = args.out or default_out(scn.name, "delay_margin")
     results = []
     with backend:
         for mode in args.mode:

@@ -12,7 +12,6 @@ import json
 import re
 import shlex
 import sys
-import time
 from collections.abc import Callable
 from contextlib import closing
 from dataclasses import dataclass, field
@@ -20,6 +19,7 @@ from pathlib import Path
 
 from coopsim.config import apply_overrides, parse_scenario
 from coopsim.errors import ConfigError
+from coopsim.progress import progress_bar
 from coopsim.sweep.spec import Plan, Run, plan_runs, yaml_text
 from coopsim.sweep.table import ResultsTable
 from coopsim.sweep.task import Job, run_task
@@ -63,7 +63,7 @@ class Sweep:
 
 
 @dataclass
-class Outcome:
+class SweepOutcome:
     rows: list[dict]  # the whole table, sorted by index
     ran: list[int] = field(default_factory=list)  # indices run by this call
     skipped: int = 0  # runs already in the table (--resume)
@@ -111,18 +111,6 @@ def check_resume(sweep: Sweep, out: Path, rows: list[dict], runs: list[Run]) -> 
             )
 
 
-def _progress(total: int, initial: int):
-    from tqdm import tqdm
-
-    return tqdm(
-        total=total,
-        initial=initial,
-        unit="run",
-        disable=not sys.stderr.isatty(),
-        dynamic_ncols=True,
-    )
-
-
 def run_sweep(
     sweep: Sweep,
     out: Path,
@@ -132,7 +120,7 @@ def run_sweep(
     keep_runs: bool = False,
     echo: Callable[[str], None] | None = print,
     on_row: Callable[[dict], None] | None = None,
-) -> Outcome:
+) -> SweepOutcome:
     """Execute ``sweep`` into ``out``; rows are written as they arrive. ``echo`` gets a
     line per finished row (with its reproducing command); ``on_row`` gets the row.
     A KeyboardInterrupt stops the sweep with the finished rows kept, and propagates."""
@@ -162,11 +150,11 @@ def run_sweep(
         sweep.base_sets,
         str(out / "runs") if keep_runs else None,
     )
-    outcome = Outcome(rows=[], skipped=len(finished))
+    outcome = SweepOutcome(rows=[], skipped=len(finished))
     table.open(done)
-    bar = _progress(len(runs), len(finished))
+    bar = progress_bar(len(runs), unit="run", initial=len(finished))
     failures = sum(r["status"] != "completed" for r in done)
-    write = bar.write if not bar.disable else (echo or (lambda s: None))
+    write = bar.write if bar is not None else (echo or (lambda s: None))
     try:
         with backend, closing(backend.imap(run_task, job, [(r.index, r.sets) for r in todo])) as it:
             for res in it:
@@ -181,14 +169,16 @@ def run_sweep(
                 table.append(row)
                 outcome.ran.append(run.index)
                 failures += row["status"] != "completed"
-                bar.set_postfix_str(f"failed {failures}", refresh=False)
-                bar.update()
+                if bar is not None:
+                    bar.set_postfix_str(f"failed {failures}", refresh=False)
+                    bar.update()
                 if echo is not None:
                     write(_row_line(row, sweep.command(run)))
                 if on_row is not None:
                     on_row(row)
     except KeyboardInterrupt:
-        bar.close()
+        if bar is not None:
+            bar.close()
         rows = table.finish()
         print(
             f"coopsim sweep: interrupted with {len(rows)} of {len(runs)} runs in "
@@ -197,7 +187,8 @@ def run_sweep(
         )
         raise
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
         table.close()
     outcome.rows = table.finish()
     outcome.files = [table.path]
@@ -236,8 +227,3 @@ def load_sweep(
     scn = parse_scenario(apply_overrides(data, base), source=scenario)
     plan = make_plan(params, randoms, samples, seed, dict(scn.sweep.random))
     return Sweep(scenario, data, tuple(base), mode, plan)
-
-
-def elapsed(t0: float) -> str:
-    s = time.perf_counter() - t0
-    return f"{s:.1f} s" if s < 120 else f"{s / 60:.1f} min"

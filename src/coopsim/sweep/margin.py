@@ -41,8 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coopsim.comms import steps_of
 from coopsim.errors import ConfigError
+from coopsim.sim.comms import steps_of
 from coopsim.sweep.spec import yaml_text
 from coopsim.sweep.task import Job, scenario_of
 
@@ -332,7 +332,7 @@ def write_margin(out, scenario: str, results: list[dict], crit: Criterion, plot:
 
 def plot_margin(path, results: list[dict], title: str) -> None:
     """Final error against delay: stable o, unstable x, tau* dashed, bracket shaded."""
-    from coopsim.plots import _pyplot
+    from coopsim.analysis.plots import _pyplot
 
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4.4))

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from coopsim.plots import _pyplot
+from coopsim.analysis.plots import _pyplot
 
 PREFERRED = ("tracking_error", "formation_error", "disagreement")
 MAX_LINES = 8

@@ -1,0 +1,109 @@
+"""Plots of a finished run: robot paths with the desired formation (like the paper's
+Figs. 4, 5, 8, 10-12) and the error metrics against time on a log scale."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+STYLES = ["-", "x", "--", "-.", ":"]  # the paper: solid, x-mark, dashed, dashdot, point
+
+
+def plot_paths(
+    path: Path,
+    poses: np.ndarray,
+    offsets: np.ndarray | None,
+    title: str,
+    desired_pose: np.ndarray | None = None,
+) -> None:
+    """Paths of each robot (K, m, 3), start and end marked, formation dotted at the end."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 5.6))
+    m = poses.shape[1]
+    every = max(1, len(poses) // 60)
+    for j in range(m):
+        style = STYLES[j % len(STYLES)]
+        xy = poses[:, j, :2]
+        if style == "x":
+            ax.plot(xy[::every, 0], xy[::every, 1], "x", ms=3, label=f"robot {j + 1}")
+        else:
+            ax.plot(xy[:, 0], xy[:, 1], style, lw=1.2, label=f"robot {j + 1}")
+        ax.plot(*xy[0], "ko", ms=4)
+        ax.plot(*xy[-1], "k^", ms=5)
+    if desired_pose is not None:
+        ax.plot(desired_pose[:, 0], desired_pose[:, 1], "k:", lw=1.0, label="desired centre")
+    if offsets is not None:
+        centre = desired_pose[-1, :2] if desired_pose is not None else poses[-1, :, :2].mean(0)
+        ring = offsets - offsets.mean(axis=0) + centre
+        loop = np.vstack([ring, ring[:1]])
+        ax.plot(loop[:, 0], loop[:, 1], "k:", lw=1.0, label="desired formation")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_chained(
+    path: Path, t: np.ndarray, q: np.ndarray, title: str, qd: np.ndarray | None = None
+) -> None:
+    """Chained states q_ij(t) of every agent, one panel per coordinate."""
+    plt = _pyplot()
+    n = q.shape[2]
+    fig, axes = plt.subplots(n, 1, figsize=(6.4, 1.6 * n + 0.8), sharex=True)
+    for i, ax in enumerate(np.atleast_1d(axes)):
+        ax.plot(t, q[:, :, i], lw=1.0)
+        if qd is not None:
+            ax.plot(t, qd[:, i], "k:", lw=1.0)
+        ax.set_ylabel(f"q{i + 1}")
+    np.atleast_1d(axes)[-1].set_xlabel("t (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_errors(
+    path: Path,
+    t: np.ndarray,
+    named: dict,
+    title: str,
+    tol: float | None = None,
+    other: dict | None = None,
+    labels=("", ""),
+) -> None:
+    """Each metric against time on a log scale; ``other`` overlays a second run dashed."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for i, (name, x) in enumerate(named.items()):
+        color = f"C{i}"
+        ax.semilogy(t, np.maximum(x, 1e-16), color=color, lw=1.2, label=f"{name}{labels[0]}")
+        if other is not None and name in other:
+            t2, x2 = other[name]
+            ax.semilogy(
+                t2, np.maximum(x2, 1e-16), "--", color=color, lw=1.0, label=f"{name}{labels[1]}"
+            )
+    if tol is not None:
+        ax.axhline(tol, color="gray", lw=0.8, ls=":", label=f"tolerance {tol:g}")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("error")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,35 @@
+"""The MuJoCo plant of a built scenario: the robot's parameters with the scenario's
+``robot:`` overrides, the world (robots at their initial poses, the desired path drawn),
+and the plant over it."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from coopsim.physics.plant import DynamicPlant
+from coopsim.physics.robot import RobotParams
+from coopsim.physics.world import build_world
+
+
+def robot_params(scenario) -> RobotParams:
+    """The default robot with the scenario's ``robot:`` overrides applied."""
+    given = {k: v for k, v in scenario.robot.model_dump().items() if v is not None}
+    return RobotParams.from_mapping(given)
+
+
+def dynamic_plant(built, rng: np.random.Generator) -> DynamicPlant:
+    """The robots of ``built`` on MuJoCo; ``rng`` draws the pose noise."""
+    scn = built.scenario
+    phys = scn.physics
+    tab = built.reference_table
+    path = tab.pose[:, :2] if tab is not None and tab.pose is not None else None
+    world = build_world(
+        built.initial,
+        robot_params(scn),
+        scale=phys.scale,
+        path=path,
+        physics_step=phys.timestep,
+        collide_robots=phys.collide_robots,
+    )
+    noise = (phys.pose_noise, phys.heading_noise)
+    return DynamicPlant(world, built.dt, phys.timestep, pose_noise_std=noise, rng=rng)
