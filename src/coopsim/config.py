@@ -208,8 +208,11 @@ class ChecksSpec(_Model):
 
 
 class RobotSpec(_Model):
-    """Overrides of the MJCF robot's physical parameters (see models/diffdrive/README.md)."""
+    """Overrides of the MJCF robot's physical parameters (see models/diffdrive/README.md),
+    and its wheel drive: ``velocity_servo`` (MuJoCo velocity actuators) or ``torque`` (a
+    model-based torque law; docs/PHYSICS.md)."""
 
+    drive: Literal["velocity_servo", "torque"] = "velocity_servo"
     wheel_radius: PositiveFloat | None = None
     track: PositiveFloat | None = None
     mass: PositiveFloat | None = None
@@ -222,13 +225,53 @@ class RobotSpec(_Model):
 class PhysicsSpec(_Model):
     """Dynamic mode: physics step (s), length scale (metres per scenario unit), pose noise
     (scenario units, rad), and whether robots collide with each other (the paper's laws
-    do not avoid collisions; false keeps only robot-floor contacts)."""
+    do not avoid collisions; false keeps only robot-floor contacts). ``time_scale``
+    kappa >= 1 runs the controller's clock at 1/kappa of physical time in either mode
+    (the same paths, kappa times slower; docs/PHYSICS.md)."""
 
     timestep: PositiveFloat = 0.002
     scale: PositiveFloat = 0.025
     pose_noise: NonNegFloat = 0.0
     heading_noise: NonNegFloat = 0.0
     collide_robots: bool = True
+    time_scale: Annotated[float, Field(ge=1)] = 1.0
+
+
+class GovernorSpec(_Model):
+    """The time governor: the controller's clock s runs at ds/dt = lambda in (0, 1],
+    lambda chosen each tick as the largest value that keeps every wheel-rate target within
+    ``margin`` of the wheel speed limit (and, with ``accel`` in rad/s^2, every wheel-rate
+    target's change per tick within accel * control_step). ``enabled`` null: on in
+    dynamic mode, off in kinematic mode. ``min_lambda`` is the slowest the clock may run."""
+
+    enabled: bool | None = None
+    margin: Annotated[float, Field(gt=0, le=1)] = 0.9
+    accel: PositiveFloat | None = None
+    min_lambda: Annotated[float, Field(gt=0, le=1)] = 0.01
+
+
+class SafetySpec(_Model):
+    """The collision-avoidance safety filter (control barrier functions on a point of each
+    robot, solved as a QP; docs/PHYSICS.md). ``enabled`` null: on in dynamic mode, off in
+    kinematic mode. ``distance`` (m) between two robots' safety points, default from the
+    robot's footprint; ``gain`` k (1/s) of dh/dt >= -k h; ``neighbourhood`` (m) the
+    distance within which a pair gets a constraint (default: 4 distance); ``arena``
+    [x_min, x_max, y_min, y_max] walls in scenario units, or null for none."""
+
+    enabled: bool | None = None
+    distance: PositiveFloat | None = None
+    gain: PositiveFloat = 2.0
+    neighbourhood: PositiveFloat | None = None
+    arena: list[float] | None = None
+
+    @model_validator(mode="after")
+    def _arena(self) -> SafetySpec:
+        if self.arena is not None:
+            if len(self.arena) != 4 or not (
+                self.arena[0] < self.arena[1] and self.arena[2] < self.arena[3]
+            ):
+                raise ValueError("arena must be [x_min, x_max, y_min, y_max] with min < max")
+        return self
 
 
 class DistributionSpec(_Model):
@@ -278,6 +321,7 @@ class Scenario(_Model):
     problem: Literal["stationary", "tracking"] = "stationary"
     duration: PositiveFloat
     control_step: PositiveFloat = 0.01
+    control_hold: Literal["zoh", "continuous"] = "zoh"
     seed: Annotated[int, Field(ge=0)] = 0
     agents: AgentsSpec
     graph: GraphSpec | None = None
@@ -290,6 +334,8 @@ class Scenario(_Model):
     checks: ChecksSpec = ChecksSpec()
     robot: RobotSpec = RobotSpec()
     physics: PhysicsSpec = PhysicsSpec()
+    governor: GovernorSpec = GovernorSpec()
+    safety: SafetySpec = SafetySpec()
     output: OutputSpec = OutputSpec()
     sweep: SweepSpec = SweepSpec()
 

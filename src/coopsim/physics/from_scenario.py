@@ -13,7 +13,7 @@ from coopsim.physics.world import build_world
 
 def robot_params(scenario) -> RobotParams:
     """The default robot with the scenario's ``robot:`` overrides applied."""
-    given = {k: v for k, v in scenario.robot.model_dump().items() if v is not None}
+    given = scenario.robot.model_dump(exclude={"drive"}, exclude_none=True)
     return RobotParams.from_mapping(given)
 
 

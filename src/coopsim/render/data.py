@@ -118,7 +118,7 @@ def load_run(out_dir: str | Path) -> SavedRun:
         ),
         delay=float(scn.comms.delay),
         scale=float(scn.physics.scale),
-        robot=scn.robot.model_dump(exclude_none=True),
+        robot=scn.robot.model_dump(exclude={"drive"}, exclude_none=True),
         edge_sets=[g.edge_arrays()[:2] for g in graphs],
         node_offset=1 if scn.virtual_agent is not None else 0,
         proximity=topology if scn.proximity is not None else None,
