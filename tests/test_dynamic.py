@@ -27,6 +27,9 @@ pytestmark = pytest.mark.physics
 
 ROBOT_FILES = scenario_files("unicycle")
 GHOSTS = "physics.collide_robots=false"
+# The paper's laws as they are, straight to the wheels: no time governor, no safety filter
+# (the dynamic defaults turn both on; these tests pin what the raw laws do on robots).
+RAW = dict(governor__enabled="false", safety__enabled="false")
 
 
 @pytest.mark.parametrize("rel", ROBOT_FILES)
@@ -47,7 +50,9 @@ def test_kinematic_limit_fast_stiff_wheels_follow_the_kinematic_trajectory():
         robot="{wheel_speed_limit: 60, friction: 2.0}",
     )
     kin = run_scenario(scenario("paper/fig10_virtual_tracking.yaml", **sets))
-    dyn = run_scenario(scenario("paper/fig10_virtual_tracking.yaml", **sets), mode="dynamic")
+    dyn = run_scenario(
+        scenario("paper/fig10_virtual_tracking.yaml", **sets, **RAW), mode="dynamic"
+    )
     assert dyn.summary["status"] == "completed"
     dev = np.hypot(*(kin.arrays["state"][..., :2] - dyn.arrays["state"][..., :2]).T)
     after = kin.arrays["t"] >= 1.0
@@ -60,12 +65,12 @@ def test_kinematic_limit_fast_stiff_wheels_follow_the_kinematic_trajectory():
 
 def test_paper_fig10_on_burger_robots_crashes_with_contacts_and_converges_without():
     crash = run_scenario(
-        scenario("paper/fig10_virtual_tracking.yaml", duration=30.0), mode="dynamic"
+        scenario("paper/fig10_virtual_tracking.yaml", duration=30.0, **RAW), mode="dynamic"
     )
     assert crash.summary["status"] == "diverged"
     assert "tipped" in crash.summary["cause"]
     ghost = run_scenario(
-        scenario("paper/fig10_virtual_tracking.yaml", physics__collide_robots="false"),
+        scenario("paper/fig10_virtual_tracking.yaml", physics__collide_robots="false", **RAW),
         mode="dynamic",
     )
     assert ghost.summary["status"] == "completed"
@@ -77,7 +82,8 @@ def test_paper_fig10_on_burger_robots_crashes_with_contacts_and_converges_withou
 
 def test_paper_fig04_sigma_process_does_not_survive_speed_saturation():
     res = run_scenario(
-        scenario("paper/fig04_fixed_graph.yaml", physics__collide_robots="false"), mode="dynamic"
+        scenario("paper/fig04_fixed_graph.yaml", physics__collide_robots="false", **RAW),
+        mode="dynamic",
     )
     kin = run_scenario(scenario("paper/fig04_fixed_graph.yaml"))
     fd = res.summary["metrics"]["formation_error"]["final"]
@@ -93,6 +99,7 @@ def test_tight_torque_limit_shows_saturation():
             duration=2.0,
             robot__torque_limit=0.02,
             physics__collide_robots="false",
+            **RAW,
         ),
         mode="dynamic",
     )
@@ -101,7 +108,10 @@ def test_tight_torque_limit_shows_saturation():
     assert frac.mean() > 0.05  # sampled at the end of each control step
     free = run_scenario(
         scenario(
-            "paper/fig10_virtual_tracking.yaml", duration=2.0, physics__collide_robots="false"
+            "paper/fig10_virtual_tracking.yaml",
+            duration=2.0,
+            physics__collide_robots="false",
+            **RAW,
         ),
         mode="dynamic",
     )

@@ -127,14 +127,18 @@ def test_messages_and_virtual_agent():
     np.testing.assert_allclose(u, np.tile([tab.w[k, 0], tab.w2[k]], (2, 1)), atol=1e-15)
 
 
-def test_off_grid_and_out_of_table_times_are_errors():
+def test_off_grid_times_interpolate_and_out_of_table_times_are_errors():
     t = 0.01 * np.arange(11)
     tab = ChainedReference(3, W1, W2, [0, 0, 0]).tabulate(t)
     ctl = TrackingController(3, 1.0, tab, True, dt=0.01)
     q = np.zeros((2, 3))
-    ctl.message(0.07000000000001, q)  # rounding noise is fine
-    with pytest.raises(ValueError, match="not a control tick"):
-        ctl.message(0.015, q)
+    qd, w, w2 = ctl.reference(0.07000000000001)  # rounding noise: the grid point itself
+    assert (qd == tab.qd[7]).all() and (w == tab.w[7]).all() and w2 == tab.w2[7]
+    # a time-governed clock lands between grid points: linear in between
+    qd, w, w2 = ctl.reference(0.015)
+    np.testing.assert_allclose(qd, 0.5 * (tab.qd[1] + tab.qd[2]), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(w2, 0.5 * (tab.w2[1] + tab.w2[2]), rtol=0, atol=1e-15)
+    ctl.message(0.015, q)
     with pytest.raises(ValueError, match="outside the reference table"):
         ctl.control(0.2, q, np.zeros((2, 2)))
     with pytest.raises(ValueError, match="not on the control grid"):

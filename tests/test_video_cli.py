@@ -3,6 +3,7 @@ once per process, when mujoco is first imported)."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -47,7 +48,11 @@ def test_dynamic_run_video_and_compare_video(tmp_path):
     )
     assert p.returncode == 0, p.stderr
     frames = iio.imread(tmp_path / "compare.mp4")
-    assert frames.shape == (10, 120, 320, 3)  # two panels side by side
+    # two panels side by side, as long as the longer run: the time-governed dynamic one
+    # takes longer in physical time to cover the same 1 s of the controller's clock
+    t_dyn = json.loads((tmp_path / "dynamic" / "summary.json").read_text())["t_end"]
+    assert t_dyn > 1.0
+    assert frames.shape == (round(t_dyn * 10), 120, 320, 3)
     p = coopsim(
         "run",
         f,
@@ -63,7 +68,8 @@ def test_dynamic_run_video_and_compare_video(tmp_path):
         *SMALL,
     )
     assert p.returncode == 0, p.stderr
-    assert iio.imread(tmp_path / "dyn" / "video.mp4").shape[0] == 10
+    t_end = json.loads((tmp_path / "dyn" / "summary.json").read_text())["t_end"]
+    assert iio.imread(tmp_path / "dyn" / "video.mp4").shape[0] == round(t_end * 10)
 
 
 def test_bad_gl_backend_is_one_clear_error(tmp_path):

@@ -29,6 +29,7 @@ from coopsim.sim.comms import (
     steps_of,
     times_rule,
 )
+from coopsim.sim.governor import Clock, Governor, wheel_map
 
 
 @dataclass(frozen=True)
@@ -64,16 +65,23 @@ class Built:
         """Nodes of the network: the agents, plus the virtual agent 0 when present."""
         return self.m + (self.virtual is not None)
 
-    def reference_arrays(self, k: int) -> dict[str, np.ndarray]:
-        """The tabulated reference up to tick k: qd (k+1, n), w (k+1, n-1), w2 (k+1,) and,
-        for robots, the desired pose (k+1, 3). Empty without a reference."""
+    @property
+    def controller_step(self) -> float:
+        """The controller's clock advance per tick at full rate, s: dt / physics.time_scale
+        (the grid of the reference table and of the sigma-process' hold)."""
+        return self.dt / self.scenario.physics.time_scale
+
+    def reference_at(self, s: np.ndarray) -> dict[str, np.ndarray]:
+        """The reference at controller times ``s`` (K,): qd (K, n), w (K, n-1), w2 (K,) and,
+        for robots, the desired pose (K, 3). Empty without a reference."""
         tab = self.reference_table
         if tab is None:
             return {}
-        out = {"qd": tab.qd, "w": tab.w, "w2": tab.w2}
-        if tab.pose is not None:
-            out["pose"] = tab.pose
-        return {name: arr[: k + 1] for name, arr in out.items()}
+        at = tab.at(s)
+        out = {"qd": at.qd, "w": at.w, "w2": at.w2}
+        if at.pose is not None:
+            out["pose"] = at.pose
+        return out
 
 
 # --- graphs --------------------------------------------------------------------------
@@ -309,6 +317,8 @@ def build(scn: Scenario) -> Built:
     field); nothing is simulated here."""
     dt = scn.control_step
     steps = steps_of(scn.duration, dt, "duration")
+    h = dt / scn.physics.time_scale  # the controller's step at full rate
+    ticks = steps_of(scn.duration, h, "physics.time_scale (duration * time_scale / control_step)")
     graphs, topo = topology_of(scn)
     a = scn.agents
     if a.model == "unicycle":
@@ -325,7 +335,7 @@ def build(scn: Scenario) -> Built:
     if scn.problem == "tracking":
         if scn.controller.mu is not None:
             raise ConfigError("controller.mu", "mu is a Problem 1 parameter; tracking uses alpha")
-        reference, table = reference_of(scn, np.arange(steps + 1) * dt, formation)
+        reference, table = reference_of(scn, np.arange(ticks + 1) * h, formation)
     return Built(
         scenario=scn,
         m=scn.m,
@@ -354,9 +364,59 @@ def controller_of(built: Built) -> Controller:
         from coopsim.control.sigma import SigmaProcessController
 
         c = scn.controller
-        return SigmaProcessController(built.n, c.gamma, c.beta, built.mu, built.virtual, built.dt)
+        return SigmaProcessController(
+            built.n, c.gamma, c.beta, built.mu, built.virtual, built.controller_step
+        )
     from coopsim.control.tracking import TrackingController
 
     return TrackingController(
-        built.n, built.alpha, built.reference_table, built.virtual is not None, dt=built.dt
+        built.n,
+        built.alpha,
+        built.reference_table,
+        built.virtual is not None,
+        dt=built.controller_step,
     )
+
+
+# --- the wheel layer: clock, governor, safety filter ----------------------------------
+
+
+def robot_params(scn: Scenario):
+    """The robot's physical parameters (SI units): the MJCF defaults with the scenario's
+    ``robot:`` overrides (coopsim.physics.robot.RobotParams; no mujoco import)."""
+    from coopsim.physics.robot import RobotParams
+
+    return RobotParams.from_mapping(scn.robot.model_dump(exclude={"drive"}, exclude_none=True))
+
+
+def _on(flag: bool | None, mode: str) -> bool:
+    """A governor or filter switch: null means on in dynamic mode, off in kinematic."""
+    return (mode == "dynamic") if flag is None else flag
+
+
+def clock_of(built: Built, mode: str) -> Clock | None:
+    """The controller's clock: the time governor where it is on (``governor.enabled``,
+    default in dynamic mode), a constant 1 / ``physics.time_scale`` otherwise, or None
+    (the clock is physical time)."""
+    scn = built.scenario
+    gov, kappa = scn.governor, scn.physics.time_scale
+    if _on(gov.enabled, mode):
+        if scn.agents.model == "chained":
+            raise ConfigError(
+                "governor.enabled",
+                "the time governor keeps wheel speeds in limits; chained agents have no wheels",
+                value=True,
+                hint="use physics.time_scale for a constant slow-down",
+            )
+        p = robot_params(scn)
+        ik = wheel_map(scale=scn.physics.scale, wheel_radius=p.wheel_radius, track=p.track)
+        return Governor(
+            ik=ik,
+            limit=p.wheel_speed_limit,
+            margin=gov.margin,
+            dt=built.dt,
+            kappa=kappa,
+            accel=gov.accel,
+            min_lambda=gov.min_lambda,
+        )
+    return Clock(kappa) if kappa != 1.0 else None

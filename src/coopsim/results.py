@@ -23,7 +23,7 @@ from coopsim.sim.loop import Outcome
 def metric_series(built: Built, arrays: dict, c: np.ndarray | None) -> dict[str, np.ndarray]:
     """Every metric that applies to the run, {name: (K+1,) array on arrays["t"]};
     ``c`` is the theorem's predicted limit (None when it predicts none)."""
-    ref = built.reference_arrays(len(arrays["t"]) - 1)
+    ref = built.reference_at(arrays["s"])
     return metrics.series(
         arrays,
         offsets=built.formation if built.scenario.agents.model == "unicycle" else None,
@@ -61,6 +61,17 @@ def summarize(
         out["cause"] = outcome.cause
         if outcome.robot is not None:
             out["robot"] = outcome.robot
+    out.update(convergence(built, out["metrics"]))
+    clock = outcome.stats.get("clock")
+    if clock is not None:
+        out["clock"] = {
+            **clock,
+            "physical_time_s": float(outcome.t_end),
+            "controller_time_s": float(outcome.s_end),
+            "slow_down": float(outcome.t_end / outcome.s_end) if outcome.s_end else None,
+        }
+    if "safety" in outcome.stats:
+        out["safety"] = outcome.stats["safety"]
     if scn.agents.model == "unicycle":
         out["final_poses"] = arrays["state"][-1].tolist()
     if outcome.plant:
@@ -68,7 +79,72 @@ def summarize(
     extras = {k[6:]: v for k, v in arrays.items() if k.startswith("extra_")}
     if extras:
         out["saturation"] = saturation(extras)
+    out["warnings"] = warnings(out)
     out["resolved_scenario"] = scenario_dict(scn)
+    return out
+
+
+def goal_metrics(built: Built) -> list[str]:
+    """The errors the scenario's theorem promises to drive to zero: the formation (4)/(57)
+    or agreement for Problem 1 (and the predicted limit where it gives one), tracking (5)
+    with the virtual agent for Problem 2, agreement (rendezvous) without it."""
+    scn = built.scenario
+    robots = scn.agents.model == "unicycle"
+    names = ["formation_error" if robots else "disagreement"]
+    if scn.problem == "stationary":
+        names.append("limit_error")
+    elif built.virtual is not None:
+        names.append("centroid_error" if robots else "tracking_error")
+    return names
+
+
+def convergence(built: Built, summary_metrics: dict) -> dict:
+    """``converged``: every goal metric ends below output.tolerance (and stays there);
+    ``not_converged``: the metrics that do not, with their final values."""
+    tol = built.scenario.output.tolerance
+    missing = {
+        name: summary_metrics[name]["final"]
+        for name in goal_metrics(built)
+        if name in summary_metrics and summary_metrics[name]["time_to_tolerance"] is None
+    }
+    out: dict = {"converged": not missing}
+    if missing:
+        out["not_converged"] = {"tolerance": tol, "final": missing}
+    return out
+
+
+SATURATION_WARN = 0.01  # fraction of ticks
+
+
+def warnings(summary: dict) -> list[str]:
+    """One line per problem the user should know about: wheel saturation above 1% of the
+    ticks (naming the keys to change), a run that did not converge."""
+    out = []
+    for key, what in (("speed_saturated", "wheel speed"), ("torque_saturated", "wheel torque")):
+        frac = summary.get("saturation", {}).get(key)
+        if frac is None:
+            continue
+        per_robot = np.asarray(frac).max(axis=1)  # the worse wheel of each robot
+        if per_robot.max() > SATURATION_WARN:
+            j = int(np.argmax(per_robot))
+            fix = (
+                "turn the time governor on (--set governor.enabled=true), slow the "
+                "controller with --set physics.time_scale=K (coopsim check gives the "
+                "smallest K), or raise robot.wheel_speed_limit"
+                if key == "speed_saturated"
+                else "raise robot.torque_limit, slow down (governor.accel, physics.time_scale) "
+                "or use robot.drive=torque"
+            )
+            out.append(
+                f"{what} at its limit on {per_robot.max():.1%} of the ticks (robot {j + 1}, "
+                f"worst wheel): {fix}"
+            )
+    nc = summary.get("not_converged")
+    if nc and summary.get("status") == "completed":
+        finals = ", ".join(f"{k} = {v:.4g}" for k, v in nc["final"].items())
+        out.append(
+            f"not converged: {finals} at the end, above output.tolerance = {nc['tolerance']:g}"
+        )
     return out
 
 
@@ -86,7 +162,7 @@ def write_outputs(
 ) -> None:
     """Write summary.json, trajectory.npz and (``with_plots``) the PNGs into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    ref = built.reference_arrays(len(arrays["t"]) - 1)
+    ref = built.reference_at(arrays["s"])
     np.savez_compressed(
         out / "trajectory.npz",
         **arrays,
@@ -148,9 +224,19 @@ def result_table(summary: dict) -> str:
             f"  {name:<18} {v['final']:>12.4g} {v['max']:>12.4g} "
             f"{'never' if tt is None else f'{tt:.2f}':>10}"
         )
+    clock = summary.get("clock")
+    if clock is not None:
+        lines.append(
+            f"  clock: controller time {clock['controller_time_s']:.4g} s in physical "
+            f"{clock['physical_time_s']:.4g} s (slow-down {clock['slow_down']:.3g}x; lambda "
+            f"min {clock['lambda_min']:.3g}, mean {clock['lambda_mean']:.3g}, slowed on "
+            f"{clock['fraction_slowed']:.1%} of the ticks)"
+        )
     if summary.get("real_time_factor"):
         lines.append(
             f"  wall time {summary['wall_time_s']:.3g} s "
             f"({summary['real_time_factor']:.0f}x real time)"
         )
+    for w in summary.get("warnings", []):
+        lines.append(f"  warning: {w}")
     return "\n".join(lines)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coopsim.build import Built, build, controller_of, network_of
+from coopsim.build import Built, build, clock_of, controller_of, network_of
 from coopsim.config import Scenario
 from coopsim.constants import MODES
 from coopsim.errors import ConfigError
@@ -74,6 +74,7 @@ def simulate_built(built: Built, mode: str = "kinematic") -> tuple[Outcome, floa
         steps=built.steps,
         dt=built.dt,
         bound=built.scenario.output.divergence_bound,
+        clock=clock_of(built, mode),
     )
     wall = time.perf_counter() - t0
     out.plant = plant.describe()

@@ -15,8 +15,9 @@ With ``virtual=True`` the virtual agent 0 of (52)-(53) broadcasts (z10, z20) = (
 t (z10(0) = z20(0) = 0, u10 = u20 = 0): Theorems 8, 10, 12, where q_j -> q^d. Without it,
 Theorems 7, 9, 11: the agents agree (4) and q_1j - q_1^d tends to a constant.
 
-The reference is tabulated on the control grid beforehand; tick k = round((t - t0)/dt) indexes
-it, so the controller runs only at the ticks of that grid.
+The reference is tabulated on the controller's grid beforehand; at a grid time t0 + k dt the
+controller indexes it, between grid times (a time-governed run, whose clock advances by
+lambda dt per tick) it interpolates linearly (ReferenceTable.at).
 """
 
 from __future__ import annotations
@@ -67,27 +68,27 @@ class TrackingController:
                 f"the reference table is not on the control grid t0 + k dt (t0 = {self.t0}, "
                 f"dt = {self.dt}); tabulate it on that grid"
             )
+        self._table = tab
         self._qd, self._w, self._w2 = tab.qd, tab.w, tab.w2
         self._zero = np.zeros(2)
 
-    def tick(self, t: float) -> int:
-        """The grid index of control time t; an error off the grid or past the table."""
+    def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """(q^d (n,), w (n-1,), w2) at controller time t: indexed at a grid time,
+        interpolated between; an error outside the table."""
         x = (t - self.t0) / self.dt
         k = round(x)
-        if abs(x - k) > 1e-6:
-            raise ValueError(
-                f"t = {t!r} is not a control tick t0 + k dt (t0 = {self.t0}, dt = {self.dt}); "
-                "the controller runs on its own grid only"
-            )
-        if not 0 <= k < self._qd.shape[0]:
+        if not -1e-6 <= x <= self._qd.shape[0] - 1 + 1e-6:
             end = self.t0 + self.dt * (self._qd.shape[0] - 1)
             raise ValueError(f"t = {t!r} is outside the reference table [{self.t0}, {end}]")
-        return k
+        if abs(x - k) <= 1e-6:
+            return self._qd[k], self._w[k], self._w2[k]
+        at = self._table.at(np.array([t]))
+        return at.qd[0], at.w[0], at.w2[0]
 
     def transformed(self, t: float, q: np.ndarray) -> np.ndarray:
-        """z (m, n) of eq. (42) at tick t (for recording)."""
-        k = self.tick(t)
-        return self.bs.z(q, self._qd[k], self._w[k])
+        """z (m, n) of eq. (42) at controller time t (for recording)."""
+        qd, w, _ = self.reference(t)
+        return self.bs.z(q, qd, w)
 
     def message(self, t: float, q: np.ndarray) -> np.ndarray:
         """(z1_j, z2_j) of each agent, (m, 2): what the relative sums in (48)-(49) are made of."""
@@ -99,10 +100,9 @@ class TrackingController:
 
     def control(self, t: float, q: np.ndarray, r: np.ndarray) -> np.ndarray:
         """u = (u1, u2) (m, 2) by (48)-(49), or (54)-(55) when r is delayed."""
-        k = self.tick(t)
-        w = self._w[k]
-        _, a, b = self.bs.terms(q, self._qd[k], w)
+        qd, w, w2 = self.reference(t)
+        _, a, b = self.bs.terms(q, qd, w)
         u = np.empty((q.shape[0], 2))
         u[:, 0] = w[0] - r[:, 0]  # (48)
-        u[:, 1] = self._w2[k] - r[:, 1] + a - r[:, 0] * b  # (49): u1 - w1 = -r[:, 0]
+        u[:, 1] = w2 - r[:, 1] + a - r[:, 0] * b  # (49): u1 - w1 = -r[:, 0]
         return u

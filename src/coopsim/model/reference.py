@@ -226,6 +226,33 @@ class ReferenceTable:
     w2: np.ndarray
     pose: np.ndarray | None = None
 
+    def at(self, s) -> ReferenceTable:
+        """The reference at controller times ``s`` (1-D, inside the grid): exact at grid
+        points, linear between them (error below h^2/8 times the second derivative, h the
+        grid step: ~1e-6 for the paper's references at h = 0.01 s). A time-governed run
+        (docs/PHYSICS.md) samples the reference at its own clock's times."""
+        s = np.asarray(s, dtype=float)
+        t = self.t
+        i = np.clip(np.searchsorted(t, s, side="right") - 1, 0, max(len(t) - 2, 0))
+        if len(t) == 1:
+            i = np.zeros_like(i)
+            a = np.zeros_like(s)
+        else:
+            a = np.clip((s - t[i]) / (t[i + 1] - t[i]), 0.0, 1.0)
+        near = a > 0.5
+        on_grid = np.isclose(s, t[i + near], rtol=0.0, atol=1e-9 * max(1.0, abs(t[-1])))
+        j = np.minimum(i + 1, len(t) - 1)
+
+        def lerp(x):
+            if x is None:
+                return None
+            shape = (-1,) + (1,) * (x.ndim - 1)
+            out = x[i] + (x[j] - x[i]) * a.reshape(shape)
+            exact = x[i + near]  # a grid point: no rounding from the blend
+            return np.where(on_grid.reshape(shape), exact, out)
+
+        return ReferenceTable(s, lerp(self.qd), lerp(self.w), lerp(self.w2), lerp(self.pose))
+
 
 def _grid(t_grid) -> np.ndarray:
     t = np.asarray(t_grid, dtype=float)
