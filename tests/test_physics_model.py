@@ -14,6 +14,8 @@ from coopsim.physics import names
 from coopsim.physics.robot import SCENE_XML, RobotParams, robot_mjcf
 from coopsim.physics.world import build_world
 
+from conftest import ROOT, assert_cli_error
+
 pytestmark = pytest.mark.physics
 
 PAPER_POSES = np.array(
@@ -137,8 +139,11 @@ def test_markers_and_path_are_visual_only():
 
 def test_overlapping_robots_are_refused_unless_collisions_are_off():
     poses = [(0, 0, 0), (0.05, 0, 0)]
-    with pytest.raises(ConfigError, match=r"robots 1 and 2 overlap"):
+    with pytest.raises(ConfigError, match=r"robots 1 and 2 overlap") as info:
         build_world(poses)
+    assert info.value.field == "agents.initial_poses[0] and [1]"
+    assert "physics.scale >= 5" in str(info.value)  # 0.25 m / 0.05 m apart
+    assert "--set physics.collide_robots=false" in str(info.value)
     world = build_world(poses, collide_robots=False)
     data = mujoco.MjData(world.model)
     mujoco.mj_step(world.model, data, nstep=500)
@@ -146,6 +151,38 @@ def test_overlapping_robots_are_refused_unless_collisions_are_off():
     # interpenetrating, yet neither pushes the other: only floor contacts exist
     xy = data.qpos[world.handles.free_qpos[:, None] + np.arange(2)]
     np.testing.assert_allclose(xy, [(0, 0), (0.05, 0)], atol=1e-3)
+
+
+def test_robots_on_the_same_spot_are_one_clear_error():
+    """Used to be OverflowError (cannot convert float infinity to integer): no scale
+    separates two robots on one point."""
+    poses = [(3, 1, 0), (0, 0, 0), (5, 5, 0), (3, 1, 2.0)]
+    with pytest.raises(ConfigError) as info:
+        build_world(poses, scale=0.5)
+    assert info.value.field == "agents.initial_poses[0] and [3]"
+    text = str(info.value)
+    assert "robots 1 and 4 start on the same point" in text
+    assert "(got [3.0, 1.0])" in text  # scenario units
+    assert "0.5 units apart" in text and "--set physics.collide_robots=false" in text
+    assert "collide_robots=False" not in text
+    build_world(poses, scale=0.5, collide_robots=False)  # ghosts may share a point
+
+
+@pytest.mark.parametrize(
+    ("poses", "expected"),
+    [
+        ("[[0, 0, 0], [5, 25, 0.3], [0, 0, 1], [15, 20, -0.5], [25, -10, 0]]",
+         "agents.initial_poses[0] and [2]: robots 1 and 3 start on the same point"),
+        ("[[0, 0, 0], [1, 0, 0], [5, 25, 0.3], [15, 20, -0.5], [25, -10, 0]]",
+         "agents.initial_poses[0] and [1]: robots 1 and 2 overlap"),
+    ],
+)  # fmt: skip
+def test_overlap_errors_through_the_cli(capsys, poses, expected):
+    f = str(ROOT / "scenarios" / "paper" / "fig04_fixed_graph.yaml")
+    run = ["run", f, "--mode", "dynamic", "--duration", "0.1", "--no-plots"]
+    sets = [f"agents.initial_poses={poses}"]
+    assert_cli_error(capsys, run, sets, expected)
+    assert_cli_error(capsys, run, sets, "--set physics.collide_robots=false")
 
 
 @pytest.mark.parametrize(
@@ -180,7 +217,7 @@ def test_unknown_robot_key_is_an_error():
 
 
 def test_bad_world_inputs():
-    with pytest.raises(ConfigError, match=r"robots.initial_poses: expected an \(m, 3\)"):
+    with pytest.raises(ConfigError, match=r"agents.initial_poses: expected an \(m, 3\)"):
         build_world([(0, 0)])
     with pytest.raises(ConfigError, match=r"physics.scale: must be a positive"):
         build_world([(0, 0, 0)], scale=0)

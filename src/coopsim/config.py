@@ -209,8 +209,10 @@ class ChecksSpec(_Model):
 
 class RobotSpec(_Model):
     """Overrides of the MJCF robot's physical parameters (see models/diffdrive/README.md),
-    and its wheel drive: ``velocity_servo`` (MuJoCo velocity actuators) or ``torque`` (a
-    model-based torque law; docs/PHYSICS.md)."""
+    and its wheel drive: ``velocity_servo`` (MuJoCo velocity actuators, gain ``wheel_kv``)
+    or ``torque`` (a model-based torque law, feedback bandwidth ``wheel_bandwidth`` in
+    rad/s; coopsim.physics.drive). A null value keeps the model's default, except that the
+    torque drive needs a torque limit: ``torque_limit: null`` is an error there."""
 
     drive: Literal["velocity_servo", "torque"] = "velocity_servo"
     wheel_radius: PositiveFloat | None = None
@@ -220,6 +222,25 @@ class RobotSpec(_Model):
     wheel_speed_limit: PositiveFloat | None = None
     friction: PositiveFloat | None = None
     wheel_kv: PositiveFloat | None = None
+    wheel_bandwidth: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _drive_keys(self) -> RobotSpec:
+        given = self.model_fields_set
+        if self.drive == "torque" and "torque_limit" in given and self.torque_limit is None:
+            raise ValueError(
+                "robot.torque_limit is null, but the torque drive needs a wheel torque limit "
+                "(N m) to clamp its torques (got null); remove the key for the motor's 1.4 "
+                "N m, or set one: --set robot.torque_limit=1.4"
+            )
+        unused = {"velocity_servo": "wheel_bandwidth", "torque": "wheel_kv"}[self.drive]
+        if unused in given and getattr(self, unused) is not None:
+            other = "torque" if self.drive == "velocity_servo" else "velocity_servo"
+            raise ValueError(
+                f"robot.{unused} is a setting of the {other} drive; drive {self.drive} would "
+                f"ignore it: remove it, or set --set robot.drive={other}"
+            )
+        return self
 
 
 class PhysicsSpec(_Model):

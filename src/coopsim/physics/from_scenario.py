@@ -12,7 +12,8 @@ from coopsim.physics.world import build_world
 
 
 def robot_params(scenario) -> RobotParams:
-    """The default robot with the scenario's ``robot:`` overrides applied."""
+    """The default robot with the scenario's ``robot:`` overrides applied (the drive is
+    not a parameter of the robot's model: :func:`dynamic_plant` hands it to the plant)."""
     given = scenario.robot.model_dump(exclude={"drive"}, exclude_none=True)
     return RobotParams.from_mapping(given)
 
@@ -32,4 +33,6 @@ def dynamic_plant(built, rng: np.random.Generator) -> DynamicPlant:
         collide_robots=phys.collide_robots,
     )
     noise = (phys.pose_noise, phys.heading_noise)
-    return DynamicPlant(world, built.dt, phys.timestep, pose_noise_std=noise, rng=rng)
+    return DynamicPlant(
+        world, built.dt, phys.timestep, pose_noise_std=noise, rng=rng, drive=scn.robot.drive
+    )

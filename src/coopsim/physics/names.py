@@ -23,6 +23,7 @@ RIGHT_WHEEL = "right_wheel"
 LEFT_MOTOR = "left_motor"
 RIGHT_MOTOR = "right_motor"
 AXLE_SITE = "axle"  # midpoint of the wheel axle: the point (x_j, y_j) of eq. (56)
+CASTER_REAR = "caster_rear"  # the rear ball caster's geom (the torque drive's drag model)
 ROBOT_CLASS = "diffdrive"  # the robot's top default class
 
 # Names the world builder adds.

@@ -2,8 +2,8 @@
 
 Time model (docs/ARCHITECTURE.md): ``step(v)`` holds the command for one control step
 and runs ``control_step / physics_step`` MuJoCo steps in a single ``mj_step(nstep=k)``
-call. The wheel-velocity loop runs inside MuJoCo (a ``velocity`` actuator per wheel,
-torque = kv (w_ref - w) clamped to the torque limit), so no Python runs per physics step.
+call. The wheel loop runs inside MuJoCo (see Drive below), so no Python runs per physics
+step.
 
 Units. The controller works in scenario units; MuJoCo in metres. The closed loop of the
 paper is equivariant under a scaling of positions by s: with x, y -> s x, s y the chained
@@ -24,10 +24,21 @@ BADQPOS, CONTACTFULL, ... count; MuJoCo would otherwise reset the state and go o
 finiteness of qpos/qvel, and runaway robots (axle below the floor or high above it, or
 tipped: chassis up-axis z-component < 0.5) raise :class:`DivergedError`.
 
+Drive (``drive=``, :mod:`coopsim.physics.drive`): ``velocity_servo``, MuJoCo velocity
+actuators torque = kv (w_ref - w) clamped to the torque limit, w_ref the held wheel-rate
+target; or ``torque``, the model-based law tau = M_w dw_r/dt + c(w_r) + kd (w_r - w) on
+a first-order-hold reference w_r (a ramp from the last target to the new one over the
+step), run by MuJoCo ``general`` actuators with an integrator activation on a recompiled
+copy of the world's model. Either way the plant writes the actuators' inputs once per
+control step and MuJoCo runs the wheel loop. Both drives on the paper scenarios:
+models/diffdrive/README.md, "The torque drive".
+
 Saturation in ``extras()``: the wheel loop runs inside MuJoCo, so ``torque_saturated`` is
-sampled at the end of the control step (actuator force at the limit then), not counted
-over the physics steps; ``speed_saturated`` says the wheel-rate target exceeded the
-wheel speed limit (MuJoCo clamps it to the actuator's ctrlrange, which is that limit).
+counted at the two instants the plant sees: the torque the drive asks for in the first
+physics step of the control step (before MuJoCo's clamp) and the actuator force at its
+end. Between them the wheel-rate error of either drive decays (its model), so the count
+misses only a saturation that starts and ends inside one step. ``speed_saturated`` says
+the wheel-rate target exceeded the wheel speed limit (and was clamped to it).
 """
 
 from __future__ import annotations
@@ -39,6 +50,7 @@ import mujoco
 import numpy as np
 
 from coopsim.errors import ConfigError, DivergedError
+from coopsim.physics.drive import TorqueLaw, check_drive, torque_model, wheel_dynamics
 from coopsim.physics.robot import RobotParams
 from coopsim.physics.world import World
 from coopsim.sim.plants import Plant
@@ -80,6 +92,9 @@ class DynamicPlant(Plant):
     pose_noise_std  Gaussian measurement noise of ``state()``: a scalar (scenario units
                   for x, y and rad for theta) or a pair (position std, heading std).
     rng           numpy Generator for the noise (required when the noise is nonzero).
+    drive         ``velocity_servo`` (default) or ``torque``, the wheel drive
+                  (:mod:`coopsim.physics.drive`); the torque drive's feedback bandwidth
+                  is ``params.wheel_bandwidth``.
     """
 
     def __init__(
@@ -90,7 +105,10 @@ class DynamicPlant(Plant):
         params: RobotParams | None = None,
         pose_noise_std: float | tuple[float, float] = 0.0,
         rng: np.random.Generator | None = None,
+        *,
+        drive: str = "velocity_servo",
     ):
+        self.drive = check_drive(drive)
         if physics_step is None:
             physics_step = float(world.model.opt.timestep)
         self._nsub = check_divisible(control_step, physics_step)
@@ -111,20 +129,27 @@ class DynamicPlant(Plant):
         self.model.opt.timestep = self.physics_step
         self.data = mujoco.MjData(self.model)
         mujoco.mj_forward(self.model, self.data)
+        # The wheel-space model (both drives: describe() reports the loop's bandwidth).
+        self.wheels = wheel_dynamics(self.model, self.data, h)
 
         # Index arrays and constants for the hot loop.
         self._free_q = h.free_qpos[:, None] + np.arange(7)  # (m, 7)
         self._free_v = h.free_qvel[:, None] + np.arange(3)  # (m, 3) linear velocity
         self._wheel_v = np.stack([h.left_qvel, h.right_qvel], axis=1)  # (m, 2)
         self._act = np.stack([h.left_act, h.right_act], axis=1)  # (m, 2)
-        # Wheel-rate targets (m, 2), rad/s, unclipped: MuJoCo clamps them to the actuator
-        # ctrlrange (= +-wheel_speed_limit). When the world's actuators are robot1 left,
-        # right, robot2 left, ... (build_world makes them so) this is a view of data.ctrl.
+        # build_world orders the actuators robot1 left, right, robot2 left, ...: then the
+        # (m, 2) inputs below are views of data.ctrl (and data.act), else copied in actuate().
         self._direct = np.array_equal(self._act.ravel(), np.arange(2 * self.m))
-        if self._direct:
+        self._law = None
+        if self.drive == "torque":
+            self._setup_torque(world)
+        elif self._direct:
+            # Wheel-rate targets (m, 2), rad/s, unclipped: MuJoCo clamps them to the
+            # actuator ctrlrange (= +-wheel_speed_limit).
             self._targets = self.data.ctrl[: 2 * self.m].reshape(self.m, 2)
         else:
             self._targets = np.zeros((self.m, 2))
+        self._w_start = self.data.qvel[self._wheel_v]  # wheel rates when the step began
         r, half_track = p.wheel_radius, p.track / 2
         # Inverse kinematics: (w_L, w_R) = v1 * _ik_v1 + v2 * _ik_v2, i.e.
         # w = (v1 scale -+ v2 track/2) / r, v1 in scenario units/s.
@@ -161,15 +186,7 @@ class DynamicPlant(Plant):
 
     def step(self, cmd) -> None:
         """Hold ``cmd`` (m, 2) = (v1 [units/s], v2 [rad/s]) for one control step."""
-        cmd = np.asarray(cmd, dtype=float)
-        if cmd.shape != (self.m, 2):
-            raise ValueError(f"command must have shape ({self.m}, 2), got {cmd.shape}")
-        # Elementwise rather than a 2x2 matmul: after mj_step evicts the caches, BLAS and
-        # the bigger numpy kernels cost several us each; multiply/add stay cheap.
-        targets = np.multiply(cmd[:, :1], self._ik_v1, out=self._targets)
-        targets += cmd[:, 1:] * self._ik_v2
-        if not self._direct:
-            self.data.ctrl[self._act] = targets
+        self.actuate(cmd)
         mujoco.mj_step(self.model, self.data, nstep=self._nsub)
         self._steps += 1
         if self._warnings.any():  # before the pose: MuJoCo has reset the state
@@ -177,48 +194,82 @@ class DynamicPlant(Plant):
         self._update_pose()
         self._check_health()
 
-    def describe(self) -> dict:
-        """The wheel loop's parameters and bandwidth, for the run summary.
+    def actuate(self, cmd) -> None:
+        """Write the drive's actuator inputs for holding ``cmd`` over the next control
+        step, without stepping. ``step`` is this, then ``control_step / physics_step``
+        MuJoCo steps and the health checks; tests call it to watch the physics steps."""
+        cmd = np.asarray(cmd, dtype=float)
+        if cmd.shape != (self.m, 2):
+            raise ValueError(f"command must have shape ({self.m}, 2), got {cmd.shape}")
+        # Elementwise rather than a 2x2 matmul: after mj_step evicts the caches, BLAS and
+        # the bigger numpy kernels cost several us each; multiply/add stay cheap.
+        targets = np.multiply(cmd[:, :1], self._ik_v1, out=self._targets)
+        targets += cmd[:, 1:] * self._ik_v2
+        self._w_start = self.data.qvel[self._wheel_v]
+        if self._law is not None:
+            self._torque_inputs(targets)
+        elif not self._direct:
+            self.data.ctrl[self._act] = targets
 
-        The servo torque = kv (w_ref - w) drives the inertia each wheel sees when the robot
-        rolls straight: I = e^T M e / 2 with M the joint-space inertia matrix and e the
-        velocity direction "both wheels at 1 rad/s, chassis at r m/s" (robot 1, initial
-        state). Bandwidth kv / I, time constant I / kv.
+    def describe(self) -> dict:
+        """The drive's parameters and the wheel loop's bandwidth, for the run summary.
+
+        The inertia each wheel sees when the robot rolls straight is I = e^T M_w e / 2,
+        e = (1, 1), M_w the wheel-space inertia (:class:`coopsim.physics.drive.
+        WheelDynamics`, robot 1, at the start); in rotation (spinning in place) the
+        reflected inertia is smaller and the loop faster. Velocity servo: bandwidth kv / I,
+        time constant I / kv. Torque drive: the feedback gain kd = I * wheel_bandwidth, so
+        the bandwidth is kd / I = wheel_bandwidth; with its feedforward the wheel follows
+        the reference ramp whatever the feedback's bandwidth (its lag is dt / 2).
         """
-        m, d = self.model, self.data
-        full = np.zeros((m.nv, m.nv))
-        try:
-            mujoco.mj_fullM(m, d, full)  # mujoco >= 4
-        except TypeError:
-            mujoco.mj_fullM(m, full, d.qM)  # mujoco 3
-        e = np.zeros(m.nv)
-        th, r = self._pose[0, 2], self.params.wheel_radius
-        e[self._free_v[0, 0]], e[self._free_v[0, 1]] = r * math.cos(th), r * math.sin(th)
-        e[self._wheel_v[0]] = 1.0
-        inertia = float(e @ full @ e) / 2
-        kv = self.params.wheel_kv
-        return {
-            "wheel_loop": "MuJoCo velocity actuator, torque = kv (w_ref - w), clamped",
-            "wheel_kv": kv,
+        w = self.wheels
+        inertia, rotation = float(w.translation_inertia[0]), float(w.rotation_inertia[0])
+        if self._law is None:
+            gain = self.params.wheel_kv
+            out = {
+                "drive": "velocity_servo",
+                "wheel_loop": "MuJoCo velocity actuator, torque = kv (w_ref - w), clamped",
+                "wheel_kv": gain,
+            }
+        else:
+            gain = float(self._law.kd[0, 0])
+            out = {
+                "drive": "torque",
+                "wheel_loop": "tau = M_w dw_r/dt + c(w_r) + kd (w_r - w), clamped; w_r the "
+                "first-order hold of the commands (a ramp over each control step)",
+                "wheel_kd": gain,
+                "wheel_bandwidth": self.params.wheel_bandwidth,
+                "wheel_inertia_matrix_kg_m2": w.inertia[0].tolist(),
+                "first_moment_kg_m": float(w.first_moment[0]),
+                "caster_drag_n": float(w.caster_drag[0]),
+                "reference_lag_s": self.control_step / 2,
+            }
+        out.update({
             "reflected_inertia_kg_m2": inertia,
-            "bandwidth_rad_s": kv / inertia,
-            "time_constant_s": inertia / kv,
+            "rotation_inertia_kg_m2": rotation,
+            "bandwidth_rad_s": gain / inertia,
+            "bandwidth_rotation_rad_s": gain / rotation,
+            "time_constant_s": inertia / gain,
             "torque_limit": self.params.torque_limit,
             "wheel_speed_limit": self.params.wheel_speed_limit,
             "physics_step": self.physics_step,
             "substeps": self._nsub,
             "scale_m_per_unit": self.scale,
-        }
+        })  # fmt: skip
+        return out
 
     def extras(self) -> dict[str, np.ndarray]:
-        """Per-robot quantities at the end of the step just taken (fresh arrays).
+        """Per-robot quantities of the step just taken (fresh arrays).
 
-        wheel_torque (m, 2) N m and wheel_speed (m, 2) rad/s, left then right;
-        torque_saturated (m, 2): the actuator force is at the torque limit (sampled at the
-        end of the step); speed_saturated (m, 2): the wheel-rate target exceeded the
-        speed limit and was clamped to it;
-        lateral_slip (m,): sideways speed of the axle midpoint in the chassis frame, m/s
-        (zero for rolling without slip, the nonholonomic constraint of eq. (56)).
+        wheel_torque (m, 2) N m and wheel_speed (m, 2) rad/s at the end of the step, left
+        then right; torque_saturated (m, 2): the torque the drive asked for in the step's
+        first physics step (velocity servo kv (w_ref - w); torque drive tau_ff + kd
+        (w_r - w)) was beyond the torque limit, or the actuator force at the end of the
+        step is at the limit (the module docstring says what this misses);
+        speed_saturated (m, 2): the wheel-rate target exceeded the speed limit and was
+        clamped to it; lateral_slip (m,): sideways speed of the axle midpoint in the
+        chassis frame, m/s (zero for rolling without slip, the nonholonomic constraint of
+        eq. (56)).
         """
         d = self.data
         torque = d.actuator_force[self._act]
@@ -227,10 +278,16 @@ class DynamicPlant(Plant):
         left_x = 2.0 * (q[:, 4] * q[:, 5] - q[:, 3] * q[:, 6])
         left_y = 1.0 - 2.0 * (sq[:, 1] + sq[:, 3])
         vel = d.qvel[self._free_v]
+        limit = self.params.torque_limit
+        if self._law is None:
+            w_ref = np.maximum(np.minimum(self._targets, self._limit), -self._limit)
+            demand = self.params.wheel_kv * (w_ref - self._w_start)
+        else:
+            demand = self._law.demand(self._act_in, self._ctrl_in, self._w_start)
         return {
             "wheel_torque": torque,
             "wheel_speed": d.qvel[self._wheel_v],
-            "torque_saturated": np.abs(torque) >= self.params.torque_limit * (1 - 1e-9),
+            "torque_saturated": (np.abs(demand) >= limit) | (np.abs(torque) >= limit * (1 - 1e-9)),
             "speed_saturated": np.abs(self._targets) > self._limit,
             "lateral_slip": vel[:, 0] * left_x + vel[:, 1] * left_y,
         }
@@ -248,6 +305,46 @@ class DynamicPlant(Plant):
         )
 
     # -- internals ---------------------------------------------------------------------
+
+    def _setup_torque(self, world: World) -> None:
+        """Recompile the model with the torque law's actuators (drive.torque_model); the
+        wheel-space model is read again from it, and kd written into it."""
+        p, m = self.params, self.m
+        self.model = torque_model(world.xml, self.handles, limit=p.torque_limit)
+        self.model.opt.timestep = self.physics_step
+        self.data = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, self.data)
+        self.wheels = wheel_dynamics(self.model, self.data, self.handles)
+        kd = self.wheels.translation_inertia * p.wheel_bandwidth
+        self.model.actuator_biasprm[self._act, 2] = -kd[:, None]
+        self._targets = np.zeros((m, 2))
+        actadr = self.model.actuator_actadr[self._act]
+        self._act_adr = actadr
+        if self._direct and np.array_equal(actadr.ravel(), np.arange(2 * m)):
+            self._ctrl_in = self.data.ctrl[: 2 * m].reshape(m, 2)
+            self._act_in = self.data.act[: 2 * m].reshape(m, 2)
+            self._views = True
+        else:
+            self._ctrl_in, self._act_in = np.zeros((m, 2)), np.zeros((m, 2))
+            self._views = False
+        w0 = self.data.qvel[self._wheel_v]
+        self._law = TorqueLaw(
+            self.wheels, kd, self.control_step, self.physics_step, p.wheel_speed_limit, w0
+        )
+        self._law.reference(w0, self._act_in, self._ctrl_in)  # hold the start: no torque
+        self._flush_torque_inputs()
+
+    def _torque_inputs(self, targets: np.ndarray) -> None:
+        """The torque law's actuator inputs for the next step, from the wheel targets."""
+        w_new = self._law.reference(targets, self._act_in, self._ctrl_in)
+        if not math.isfinite(w_new.sum()):  # NaN survives the clamp (inf does not)
+            self._diverged("non-finite wheel command", ~np.isfinite(w_new).all(axis=1))
+        self._flush_torque_inputs()
+
+    def _flush_torque_inputs(self) -> None:
+        if not self._views:
+            self.data.ctrl[self._act] = self._ctrl_in
+            self.data.act[self._act_adr] = self._act_in
 
     def _update_pose(self) -> None:
         """Pose from the free joint: x, y / scale and the unwrapped heading.

@@ -41,6 +41,10 @@ class RobotParams:
     wheel_speed_limit  rad/s    wheel-rate target limit (0.22 m/s / 0.033 m = 6.667)
     friction           -        wheel-floor sliding friction coefficient (rubber: 1.0)
     wheel_kv           N m s/rad  gain of the wheel-velocity servo, torque = kv (w_ref - w)
+                                  (drive ``velocity_servo``)
+    wheel_bandwidth    rad/s    bandwidth of the torque drive's wheel-rate feedback in
+                                translation, kd = I * bandwidth (drive ``torque``;
+                                coopsim.physics.drive)
 
     Changing ``mass`` scales the chassis inertia with it (same radii of gyration);
     changing ``wheel_radius`` scales the wheel's axial inertia with r**2 and keeps every
@@ -54,6 +58,7 @@ class RobotParams:
     wheel_speed_limit: float = 0.22 / NOMINAL_WHEEL_RADIUS
     friction: float = 1.0
     wheel_kv: float = 0.06
+    wheel_bandwidth: float = 100.0
 
     def __post_init__(self) -> None:
         problems = []

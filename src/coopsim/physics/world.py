@@ -182,11 +182,11 @@ def _check_poses(initial_poses) -> np.ndarray:
     poses = np.array(initial_poses, dtype=float)
     if poses.ndim != 2 or poses.shape[1] != 3 or poses.shape[0] < 1:
         raise ConfigError(
-            "robots.initial_poses", "expected an (m, 3) array of x, y, theta with m >= 1",
+            "agents.initial_poses", "expected an (m, 3) array of x, y, theta with m >= 1",
             value=poses.shape, hint="one row per robot",
         )  # fmt: skip
     if not np.isfinite(poses).all():
-        raise ConfigError("robots.initial_poses", "must be finite numbers")
+        raise ConfigError("agents.initial_poses", "must be finite numbers")
     return poses
 
 
@@ -200,27 +200,48 @@ def _check_path(path) -> np.ndarray:
 
 
 def _check_overlap(model: mujoco.MjModel, handles: names.RobotHandles, scale: float) -> None:
-    """Refuse initial poses whose robot bodies interpenetrate (found by MuJoCo itself)."""
+    """Refuse initial poses whose robot bodies interpenetrate (found by MuJoCo itself).
+
+    The error names the pair by its rows of ``agents.initial_poses`` (0-based, as the
+    scenario's list; robots are numbered from 1) and says how to fix it in CLI terms.
+    """
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     robot_of_body = np.full(model.nbody, -1)
     robot_of_body[handles.free_body] = np.arange(handles.m)
     owner = robot_of_body[model.body_rootid[model.geom_bodyid]]
-    for c in data.contact[: data.ncon] if data.ncon else ():
-        a, b = owner[c.geom1], owner[c.geom2]
-        if a >= 0 and b >= 0 and a != b:
-            xy = data.xpos[handles.free_body, :2]
-            gap = np.linalg.norm(xy[:, None] - xy[None], axis=-1)[np.triu_indices(handles.m, 1)]
-            enough = scale * CLEARANCE / gap.min()  # every pair CLEARANCE apart or more
-            a, b = sorted((int(a) + 1, int(b) + 1))
-            raise ConfigError(
-                "robots.initial_poses",
-                f"robots {a} and {b} overlap at their initial poses with "
-                f"physics.scale={scale:g} (a robot is {FOOTPRINT[0]} m long and "
-                f"{FOOTPRINT[1]} m wide)",
-                hint=f"spread the poses or set physics.scale >= {_round_up(enough)} "
-                "(or build the world with collide_robots=False)",
-            )
+    pairs = [
+        (int(owner[c.geom1]), int(owner[c.geom2]))
+        for c in (data.contact[: data.ncon] if data.ncon else ())
+    ]
+    pairs = sorted({(min(a, b), max(a, b)) for a, b in pairs if a >= 0 and b >= 0 and a != b})
+    if not pairs:
+        return
+    xy = data.xpos[handles.free_body, :2]  # m
+    gap = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+    ghosts = "or let robots pass through each other: --set physics.collide_robots=false"
+    same = [(i, j) for i, j in pairs if not gap[i, j] > 0]
+    if same:
+        i, j = same[0]
+        raise ConfigError(
+            f"agents.initial_poses[{i}] and [{j}]",
+            f"robots {i + 1} and {j + 1} start on the same point, so no physics.scale "
+            "separates them",
+            value=[float(v) for v in xy[j] / scale],
+            hint=f"move one of them ({CLEARANCE / scale:g} units apart at "
+            f"physics.scale={scale:g} is enough for any headings), {ghosts}",
+        )
+    i, j = pairs[0]
+    closest = gap[np.triu_indices(handles.m, 1)].min()
+    enough = scale * CLEARANCE / closest  # every pair CLEARANCE apart or more
+    suggestion = f"set physics.scale >= {_round_up(enough)}" if math.isfinite(enough) else ""
+    raise ConfigError(
+        f"agents.initial_poses[{i}] and [{j}]",
+        f"robots {i + 1} and {j + 1} overlap at their initial poses with "
+        f"physics.scale={scale:g} (a robot is {FOOTPRINT[0]} m long and "
+        f"{FOOTPRINT[1]} m wide)",
+        hint=f"spread the poses{' or ' + suggestion if suggestion else ''}, {ghosts}",
+    )
 
 
 def _round_up(x: float) -> str:
