@@ -22,22 +22,52 @@ G = Digraph.from_edges(2, [(0, 1)])  # agent 1 hears agent 0
 
 def net(channel, graph=G, seed=0):
     return Network(
-        FixedTopology(graph),
+        [FixedTopology(graph)],
         n_nodes=graph.n_nodes,
         m=graph.n_nodes,
-        channel=channel,
-        rng=np.random.default_rng(seed),
+        channels=[channel],
+        rngs=[np.random.default_rng(seed)],
     )
 
 
-def feed(network, ticks):
-    """Agent 0 broadcasts its tick number, agent 1 broadcasts 0; returns r[1] per tick."""
+def feed(network, ticks, run=0):
+    """Agent 0 broadcasts its tick number, agent 1 broadcasts 0; returns run ``run``'s
+    (r[1], age[1]) per tick."""
     out = []
     for k in range(ticks):
-        y = np.array([[float(k)], [0.0]])
+        y = np.zeros((network.B, 2, 1))
+        y[:, 0, 0] = float(k)
         r, _, age = network.exchange(k, y)
-        out.append((r[1, 0], age[1]))
+        out.append((r[run, 1, 0], age[run, 1]))
     return out
+
+
+CHANNELS = [
+    (ChannelSpec(delay=3), 0),
+    (ChannelSpec(delay=2, jitter=3), 1),
+    (ChannelSpec(delay=0, loss="bernoulli", p=0.5), 2),
+    (ChannelSpec(loss="gilbert_elliott", p_gb=0.05, p_bg=0.2, loss_bad=1.0), 3),
+    (ChannelSpec(delay=3, jitter=4, loss="bernoulli", p=0.3), 4),
+]
+
+
+def test_a_batch_delivers_to_each_run_what_it_would_get_alone():
+    graph = Digraph.from_edges(2, [(0, 1)], [2.5])
+    batch = Network(
+        [FixedTopology(graph)] * len(CHANNELS),
+        n_nodes=2,
+        m=2,
+        channels=[c for c, _ in CHANNELS],
+        rngs=[np.random.default_rng(seed) for _, seed in CHANNELS],
+    )
+    y = np.zeros((len(CHANNELS), 2, 1))
+    alone = [net(c, graph, seed) for c, seed in CHANNELS]
+    for k in range(300):
+        y[:, 0, 0] = np.sin(0.1 * k) + np.arange(len(CHANNELS))
+        r, g, age = batch.exchange(k, y)
+        for b, one in enumerate(alone):
+            r1, g1, age1 = one.exchange(k, y[b : b + 1])
+            assert (r[b] == r1[0]).all() and (age[b] == age1[0]).all() and g[b] == g1[0]
 
 
 def test_constant_delay_uses_the_message_of_k_minus_n_and_initial_history():

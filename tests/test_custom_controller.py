@@ -29,7 +29,11 @@ def test_user_controller_runs_in_the_loop():
     g = Digraph.cycle(4)
     q0 = np.array([[0.0, 1.0, 0.0], [1.0, -1.0, 0.0], [2.0, 0.5, 0.0], [-1.0, 0.0, 0.0]])
     net = Network(
-        FixedTopology(g), n_nodes=4, m=4, channel=ChannelSpec(), rng=np.random.default_rng(0)
+        [FixedTopology(g)],
+        n_nodes=4,
+        m=4,
+        channels=[ChannelSpec()],
+        rngs=[np.random.default_rng(0)],
     )
     out = simulate(
         kinematic_chained(q0, 0.01),

@@ -63,12 +63,29 @@ def test_kinematic_limit_fast_stiff_wheels_follow_the_kinematic_trajectory():
     assert fd < 1.3 * fk
 
 
-def test_paper_fig10_on_burger_robots_crashes_with_contacts_and_converges_without():
+def _closest_axles_m(res, scale: float = 0.025) -> float:
+    p = res.arrays["state"][..., :2] * scale
+    d = np.hypot(*(p[:, :, None] - p[:, None]).transpose(3, 0, 1, 2))
+    i, j = np.triu_indices(p.shape[1], 1)
+    return float(d[:, i, j].min())
+
+
+def test_paper_fig10_on_burger_robots_collides_with_contacts_and_converges_without():
+    """The raw law drives two robots through each other (0.16 units = 4 mm apart in the
+    kinematic solution): with contacts they jam (axles closer than two footprint radii,
+    bodies touching) and the formation is lost, or a robot tips (which of the two a
+    collision ends in is chaotic: rounding decides it); without contacts it converges."""
+    from coopsim.physics.footprint import robot_footprint
+
     crash = run_scenario(
         scenario("paper/fig10_virtual_tracking.yaml", duration=30.0, **RAW), mode="dynamic"
     )
-    assert crash.summary["status"] == "diverged"
-    assert "tipped" in crash.summary["cause"]
+    touching = 2 * robot_footprint().radius
+    if crash.summary["status"] == "diverged":
+        assert "tipped" in crash.summary["cause"]
+    else:
+        assert _closest_axles_m(crash) < touching
+        assert crash.summary["metrics"]["formation_error"]["final"] > 5.0  # kinematic: 0.05
     ghost = run_scenario(
         scenario("paper/fig10_virtual_tracking.yaml", physics__collide_robots="false", **RAW),
         mode="dynamic",

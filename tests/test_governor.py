@@ -24,28 +24,37 @@ def test_wheel_map_is_the_differential_drive_inverse_kinematics():
 
 def test_governor_scales_the_fastest_wheel_to_the_margin():
     gov = Governor(ik=IK, limit=LIMIT, margin=0.9, dt=0.01)
-    cmd = np.array([[40.0, 0.0], [10.0, 0.5]])  # robot 1 asks 1 m/s: 4.5x the limit
-    lam = gov.rate(cmd)
-    w = (lam * cmd) @ IK.T
+    cmd = np.array([[[40.0, 0.0], [10.0, 0.5]]])  # robot 1 asks 1 m/s: 4.5x the limit
+    (lam,) = gov.rate(cmd)
+    w = (lam * cmd[0]) @ IK.T
     assert np.abs(w).max() == pytest.approx(0.9 * LIMIT, rel=1e-12)
-    assert gov.rate(0.01 * cmd) == 1.0  # slow enough: the clock runs at full rate
+    assert gov.rate(0.01 * cmd)[0] == 1.0  # slow enough: the clock runs at full rate
     st = gov.stats()
     assert st["lambda_min"] == pytest.approx(lam) and st["fraction_slowed"] == 0.5
 
 
 def test_governor_respects_time_scale_floor_and_acceleration():
     gov = Governor(ik=IK, limit=LIMIT, margin=0.9, dt=0.01, kappa=2.0, min_lambda=0.2)
-    assert gov.rate(np.zeros((2, 2))) == 0.5  # 1 / kappa
-    assert gov.rate(np.array([[1e6, 0.0]])) == 0.2  # never below min_lambda
+    assert gov.rate(np.zeros((1, 2, 2)))[0] == 0.5  # 1 / kappa
+    assert gov.rate(np.array([[[1e6, 0.0]]]))[0] == 0.2  # never below min_lambda
     acc = Governor(ik=IK, limit=LIMIT, margin=0.9, dt=0.01, accel=10.0)
-    acc.rate(np.zeros((1, 2)))
-    lam = acc.rate(np.array([[4.0, 0.0]]))  # wheels 0 -> 3 rad/s asked, 0.1 allowed
+    acc.rate(np.zeros((1, 1, 2)))
+    (lam,) = acc.rate(np.array([[[4.0, 0.0]]]))  # wheels 0 -> 3 rad/s asked, 0.1 allowed
     assert (lam * np.array([4.0, 0.0]) @ IK.T).max() == pytest.approx(10.0 * 0.01)
+
+
+def test_governor_runs_of_a_batch_are_independent():
+    ik = np.stack([IK, 2 * IK])
+    gov = Governor(ik=ik, limit=LIMIT, margin=np.array([0.9, 0.5]), dt=0.01)
+    cmd = np.array([[[40.0, 0.0]], [[40.0, 0.0]]])
+    lam = gov.rate(cmd)
+    one = Governor(ik=2 * IK, limit=LIMIT, margin=0.5, dt=0.01).rate(cmd[1:])
+    assert lam[1] == one[0] and lam[0] != lam[1]
 
 
 def test_clock_is_constant():
     c = Clock(4.0)
-    assert c.rate(np.ones((3, 2))) == 0.25 and c.fixed_rate == 0.25
+    assert c.rate(np.ones((1, 3, 2)))[0] == 0.25 and c.fixed_rate[0] == 0.25
 
 
 @pytest.mark.parametrize(

@@ -206,9 +206,19 @@ def channel_of(scn: Scenario) -> ChannelSpec:
     )
 
 
-def network_of(built: Built, rng: np.random.Generator) -> Network:
-    """The comms layer of a run, its random streams (jitter, loss) drawn from ``rng``."""
-    return Network(built.topology, n_nodes=built.n_nodes, m=built.m, channel=built.channel, rng=rng)
+def network_of(built: Built | list[Built], rng) -> Network:
+    """The comms layer of one run (``rng`` a Generator) or of a batch (lists of Builts and
+    Generators, one per run): each run's random streams (jitter, loss) come from its own."""
+    builts = built if isinstance(built, list) else [built]
+    rngs = rng if isinstance(rng, list) else [rng]
+    first = builts[0]
+    return Network(
+        [b.topology for b in builts],
+        n_nodes=first.n_nodes,
+        m=first.m,
+        channels=[b.channel for b in builts],
+        rngs=rngs,
+    )
 
 
 # --- controller parameters -----------------------------------------------------------
@@ -356,26 +366,43 @@ def build(scn: Scenario) -> Built:
     )
 
 
-def controller_of(built: Built) -> Controller:
-    """The scenario's built-in controller: the sigma-process (Problem 1, Theorems 1-6)
-    or the backstepping tracking law (Problem 2, Theorems 7-12), sampled every dt."""
-    scn = built.scenario
-    if scn.problem == "stationary":
+def controller_of(built: Built | list[Built]) -> Controller:
+    """The scenario's built-in controller, for one run or a batch of runs (each with its
+    own gains, clock and reference): the sigma-process (Problem 1, Theorems 1-6) or the
+    backstepping tracking law (Problem 2, Theorems 7-12), sampled every control step."""
+    builts = built if isinstance(built, list) else [built]
+    first = builts[0]
+    step = np.array([b.controller_step for b in builts])
+    if first.scenario.problem == "stationary":
         from coopsim.control.sigma import SigmaProcessController
 
-        c = scn.controller
         return SigmaProcessController(
-            built.n, c.gamma, c.beta, built.mu, built.virtual, built.controller_step
+            first.n,
+            np.array([b.scenario.controller.gamma for b in builts]),
+            np.array([b.scenario.controller.beta for b in builts]),
+            np.stack([b.mu for b in builts]),
+            [b.virtual for b in builts],
+            step,
         )
     from coopsim.control.tracking import TrackingController
 
+    tables = [b.reference_table for b in builts]
+    if all(_same_reference(b, first) for b in builts):
+        tables = [first.reference_table] * len(builts)  # one table, indexed per run
     return TrackingController(
-        built.n,
-        built.alpha,
-        built.reference_table,
-        built.virtual is not None,
-        dt=built.controller_step,
+        first.n,
+        np.array([b.alpha for b in builts]),
+        tables,
+        first.virtual is not None,
+        dt=step,
     )
+
+
+def _same_reference(a: Built, b: Built) -> bool:
+    """The two runs track the same tabulated reference."""
+    ra, rb = a.scenario.reference, b.scenario.reference
+    same_formation = a.formation is None or np.array_equal(a.formation, b.formation)
+    return ra == rb and a.controller_step == b.controller_step and same_formation
 
 
 # --- the wheel layer: clock, governor, safety filter ----------------------------------
@@ -389,34 +416,90 @@ def robot_params(scn: Scenario):
     return RobotParams.from_mapping(scn.robot.model_dump(exclude={"drive"}, exclude_none=True))
 
 
+def safety_on(scn: Scenario, mode: str) -> bool:
+    """Whether the safety filter runs: ``safety.enabled``, or by default in dynamic mode
+    when the robots can collide (with ``physics.collide_robots: false`` they pass through
+    each other, and keeping them apart would only bend the law's paths)."""
+    flag = scn.safety.enabled
+    if flag is None:
+        return mode == "dynamic" and scn.physics.collide_robots
+    return flag
+
+
+def governor_on(scn: Scenario, mode: str) -> bool:
+    """Whether the time governor runs: ``governor.enabled``, or by default in dynamic mode."""
+    return _on(scn.governor.enabled, mode)
+
+
 def _on(flag: bool | None, mode: str) -> bool:
     """A governor or filter switch: null means on in dynamic mode, off in kinematic."""
     return (mode == "dynamic") if flag is None else flag
 
 
-def clock_of(built: Built, mode: str) -> Clock | None:
-    """The controller's clock: the time governor where it is on (``governor.enabled``,
-    default in dynamic mode), a constant 1 / ``physics.time_scale`` otherwise, or None
-    (the clock is physical time)."""
-    scn = built.scenario
-    gov, kappa = scn.governor, scn.physics.time_scale
-    if _on(gov.enabled, mode):
-        if scn.agents.model == "chained":
+def clock_of(built: Built | list[Built], mode: str) -> Clock | None:
+    """The controllers' clock of one run or a batch: the time governor where it is on
+    (``governor.enabled``, default in dynamic mode; per-run margins, wheel limits, time
+    scales), a constant 1 / ``physics.time_scale`` otherwise, or None (every run keeps
+    physical time)."""
+    builts = built if isinstance(built, list) else [built]
+    scns = [b.scenario for b in builts]
+    kappa = np.array([s.physics.time_scale for s in scns])
+    if governor_on(scns[0], mode):
+        if scns[0].agents.model == "chained":
             raise ConfigError(
                 "governor.enabled",
                 "the time governor keeps wheel speeds in limits; chained agents have no wheels",
                 value=True,
                 hint="use physics.time_scale for a constant slow-down",
             )
-        p = robot_params(scn)
-        ik = wheel_map(scale=scn.physics.scale, wheel_radius=p.wheel_radius, track=p.track)
+        params = [robot_params(s) for s in scns]
+        ik = np.stack(
+            [
+                wheel_map(scale=s.physics.scale, wheel_radius=p.wheel_radius, track=p.track)
+                for s, p in zip(scns, params, strict=True)
+            ]
+        )
         return Governor(
             ik=ik,
-            limit=p.wheel_speed_limit,
-            margin=gov.margin,
-            dt=built.dt,
+            limit=np.array([p.wheel_speed_limit for p in params]),
+            margin=np.array([s.governor.margin for s in scns]),
+            dt=builts[0].dt,
             kappa=kappa,
-            accel=gov.accel,
-            min_lambda=gov.min_lambda,
+            accel=[s.governor.accel for s in scns],
+            min_lambda=np.array([s.governor.min_lambda for s in scns]),
         )
-    return Clock(kappa) if kappa != 1.0 else None
+    return Clock(kappa) if (kappa != 1.0).any() else None
+
+
+def safety_of(built: Built, mode: str):
+    """The collision-avoidance safety filter where it is on (``safety.enabled``, default in
+    dynamic mode), or None. D and the safety point default to the robot's footprint
+    (coopsim.physics.footprint: a covering circle on the heading axis, plus clearance)."""
+    scn = built.scenario
+    sp = scn.safety
+    if not safety_on(scn, mode):
+        return None
+    if scn.agents.model == "chained":
+        raise ConfigError(
+            "safety.enabled",
+            "the safety filter keeps robots apart; chained agents have no bodies",
+            value=True,
+        )
+    from coopsim.control.safety import SafetyFilter
+    from coopsim.physics.footprint import robot_footprint
+
+    p = robot_params(scn)
+    foot = robot_footprint(p)
+    return SafetyFilter(
+        built.m,
+        distance=sp.distance if sp.distance is not None else foot.safety_distance(),
+        projection=foot.centre,
+        gain=sp.gain,
+        neighbourhood=sp.neighbourhood,
+        wheel_radius=p.wheel_radius,
+        half_track=p.track / 2.0,
+        scale=scn.physics.scale,
+        wheel_speed_limit=p.wheel_speed_limit,
+        arena=sp.arena,
+    )
+

@@ -1,84 +1,26 @@
-"""Run a scenario end to end: build, check the theory, simulate, write the outputs
-(:mod:`coopsim.results`)."""
+"""Run a scenario end to end (build, check the theory, simulate, write the outputs) and
+the kinematic/dynamic pair of ``coopsim compare``; both through
+:class:`coopsim.simulation.Simulation`."""
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-from coopsim.build import Built, build, clock_of, controller_of, network_of
+from coopsim.build import Built
 from coopsim.config import Scenario
-from coopsim.constants import MODES
-from coopsim.errors import ConfigError
-from coopsim.results import metric_series, summarize, write_outputs
-from coopsim.sim.loop import Outcome, simulate
-from coopsim.sim.plants import (
-    ChainedAgents,
-    Plant,
-    UnicycleAgents,
-    kinematic_chained,
-    kinematic_unicycle,
-)
-from coopsim.theory import enforce, report
+from coopsim.sim.loop import Outcome
+from coopsim.simulation import Result, Simulation
 
-
-@dataclass(frozen=True)
-class Result:
-    built: Built
-    outcome: Outcome
-    theory: dict
-    summary: dict
-    arrays: dict
-    series: dict  # metric name -> (K+1,) array on arrays["t"]
-    wall_time: float
-
-
-def make_plant(built: Built, mode: str, rng: np.random.Generator):
-    """(plant, agent model) for ``mode`` (one of MODES); ``rng`` feeds the plant's noise."""
-    if mode not in MODES:
-        raise ConfigError("--mode", f"must be one of {', '.join(MODES)}", value=mode)
-    if built.scenario.agents.model == "chained":
-        if mode == "dynamic":
-            raise ConfigError(
-                "agents.model",
-                "dynamic mode needs wheeled robots (unicycle agents)",
-                value="chained",
-                hint="run chained-form scenarios with --mode kinematic",
-            )
-        return kinematic_chained(built.initial, built.dt), ChainedAgents()
-    agents = UnicycleAgents(built.offsets)
-    if mode == "kinematic":
-        return kinematic_unicycle(built.initial, built.dt), agents
-    from coopsim.physics.from_scenario import dynamic_plant
-
-    plant: Plant = dynamic_plant(built, rng)
-    return plant, agents
+__all__ = ["Result", "banner", "run_compare", "run_scenario", "simulate_built"]
 
 
 def simulate_built(built: Built, mode: str = "kinematic") -> tuple[Outcome, float]:
-    """Simulate a built scenario; the RNG streams are children of the scenario seed.
-    Returns the outcome (with the plant's description) and the loop's wall time in s."""
-    seeds = np.random.SeedSequence(built.scenario.seed).spawn(2)
-    comms_rng, plant_rng = (np.random.default_rng(s) for s in seeds)
-    plant, agents = make_plant(built, mode, plant_rng)
-    network = network_of(built, comms_rng)
-    t0 = time.perf_counter()
-    out = simulate(
-        plant,
-        agents,
-        controller_of(built),
-        network,
-        steps=built.steps,
-        dt=built.dt,
-        bound=built.scenario.output.divergence_bound,
-        clock=clock_of(built, mode),
-    )
-    wall = time.perf_counter() - t0
-    out.plant = plant.describe()
-    return out, wall
+    """Simulate a built scenario (no assumption checks); the RNG streams are children of
+    the scenario seed. Returns the outcome (with the plant's description) and the loop's
+    wall time in s."""
+    sim = Simulation(built.scenario, mode=mode, check=False, built=built)
+    res = sim.run()
+    return res.outcome, res.wall_time
 
 
 def run_scenario(
@@ -88,28 +30,19 @@ def run_scenario(
     *,
     plots_on: bool | None = None,
     echo=None,
+    controller=None,
 ) -> Result:
     """Build, check (raising AssumptionError unless checks are off), simulate, write.
 
-    ``echo`` (print, say) gets the run's banner before the loop starts."""
-    built = build(scn)
-    theory = report(built)
-    enforce(theory, scn.checks.enforce)
+    ``echo`` (print, say) gets the run's banner before the loop starts; ``controller``
+    replaces the scenario's law (no theorem is claimed for it)."""
+    sim = Simulation(scn, mode=mode, controller=controller)
     if echo is not None:
-        echo(banner(built, theory, mode))
-    outcome, wall = simulate_built(built, mode)
-    arrays = outcome.record.arrays()
-    c = theory.get("c_predicted")
-    named = metric_series(built, arrays, None if c is None else np.array(c))
-    summary = summarize(
-        built, outcome, theory=theory, mode=mode, wall=wall, arrays=arrays, named=named
-    )
+        echo(banner(sim.built, sim.theory, mode))
+    res = sim.run()
     if out_dir is not None:
-        plots = scn.output.plots if plots_on is None else plots_on
-        write_outputs(
-            Path(out_dir), built, summary=summary, arrays=arrays, named=named, with_plots=plots
-        )
-    return Result(built, outcome, theory, summary, arrays, named, wall)
+        sim.save(out_dir, plots=plots_on)
+    return res
 
 
 def banner(built: Built, theory: dict, mode: str) -> str:
@@ -121,6 +54,14 @@ def banner(built: Built, theory: dict, mode: str) -> str:
     )
     if "tau_star" in theory:
         text += f", tau* = {theory['tau_star']:.4g} s"
+    elif theory.get("tau_star_not_applicable"):
+        text += f", tau* not applicable ({theory['tau_star_not_applicable']})"
+    horizon = theory.get("sigma_horizon_s")
+    if horizon is not None and scn.duration > horizon:
+        text += (
+            f"; warning: the duration exceeds the sigma-process' numerical horizon "
+            f"~{horizon:.0f} s (float64 rounding amplified by e^((k-2) gamma t))"
+        )
     return text
 
 

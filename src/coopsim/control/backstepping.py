@@ -143,7 +143,11 @@ def _linear_maps(n: int):
     if sp.expand(s.comp_free - sum(a[k] * s.z[k] for k in range(n))) != 0:
         raise RuntimeError(f"A for n={n} is not linear in z")  # a bug, not input
     b = sp.Matrix([0, 0, *[lam[1, l - 1] for l in range(3, n + 1)]])
-    return sp.lambdify([*s.w, *s.alpha], [mz, me, a.T, b.T], modules="numpy", cse=True)
+    cb = me.T * b  # B = e . b = q . (Me^T b)
+    single = sp.lambdify([*s.w, *s.alpha], [mz, me, a.T, b.T], modules="numpy", cse=True)
+    flat = [*mz, *me, *a, *b, *cb]
+    batched = sp.lambdify([*s.w, *s.alpha], flat, modules="numpy", cse=True)
+    return single, batched
 
 
 class Backstepping:
@@ -159,9 +163,11 @@ class Backstepping:
         self.n = _check_n(n)
         self.alpha = _check_alpha(alpha, self.n, field)
         self._alpha_args = tuple(float(a) for a in self.alpha)
-        self._maps_fn = _linear_maps(self.n)
+        self._maps_fn, self._flat_fn = _linear_maps(self.n)
         self._key: tuple | None = None
         self._maps: tuple | None = None
+        self._bkey: bytes | None = None
+        self._bmaps: tuple | None = None
 
     @property
     def symbols(self) -> BacksteppingSymbols:
@@ -177,6 +183,36 @@ class Backstepping:
             self._maps = (mz, me, a.ravel(), b.ravel(), me.T @ b.ravel())
             self._key = key
         return self._maps[:4]
+
+    def maps_batch(self, w: np.ndarray, alpha: np.ndarray | None = None):
+        """(Mz (B, n, n), a (B, n), cb (B, n)) for B runs at w (B, n-1) with gains alpha
+        (B, n-2) (default: this object's); cb = Me^T b, so B = q . cb. Rows that agree
+        with each other are computed once."""
+        w = np.asarray(w, dtype=float)
+        nb = w.shape[0]
+        alpha = np.broadcast_to(self.alpha if alpha is None else alpha, (nb, self.n - 2))
+        key = w.tobytes() + alpha.tobytes()
+        if key == self._bkey:
+            return self._bmaps
+        if (w == w[0]).all() and (alpha == alpha[0]).all():  # one run's maps, broadcast
+            vals = self._flat_fn(*w[0].tolist(), *alpha[0].tolist())
+            flat = np.array([float(v) for v in vals])[None]
+            flat = np.broadcast_to(flat, (nb, flat.shape[1]))
+        else:
+            vals = self._flat_fn(*w.T, *alpha.T)
+            flat = np.stack(np.broadcast_arrays(*vals, np.empty(nb))[:-1], axis=-1)
+        n = self.n
+        mz = flat[:, : n * n].reshape(nb, n, n)
+        a = flat[:, 2 * n * n : 2 * n * n + n]
+        cb = flat[:, 2 * n * n + 2 * n :]
+        self._bkey, self._bmaps = key, (mz, a, cb)
+        return self._bmaps
+
+    def terms_batch(self, q: np.ndarray, qd: np.ndarray, w: np.ndarray, alpha=None):
+        """z (B, m, n), A (B, m) and B (B, m) for B runs: q (B, m, n), qd (B, n), w (B, n-1)."""
+        mz, a, cb = self.maps_batch(w, alpha)
+        z = np.einsum("bmi,bki->bmk", q - qd[:, None, :], mz)
+        return z, np.einsum("bmk,bk->bm", z, a), np.einsum("bmk,bk->bm", q, cb)
 
     def z(self, q: np.ndarray, qd: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Eq. (42): z_ij = q_ij - q_i^d - phi_ij (m, n); phi_i depends on z_{i+1..n}."""

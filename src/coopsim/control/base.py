@@ -61,3 +61,61 @@ class VirtualLaw:
     alpha20: float | None = None  # 1/s
     q10_0: float | None = None
     x20_0: float = 0.0
+
+
+def check_controller(controller, q0: np.ndarray, *, virtual: bool) -> None:
+    """Check a user's controller up front (as Gymnasium's env_checker checks an env): the
+    three methods and ``n_message`` exist, and called once at t = 0 on the initial chained
+    states ``q0`` (m, n) (on a copy of the controller where it can be copied, so its own
+    state is not advanced) they return finite arrays of the declared shapes. A ConfigError
+    names the method and the shape expected."""
+    import copy
+
+    m = q0.shape[0]
+    for name in ("message", "virtual_message", "control"):
+        if not callable(getattr(controller, name, None)):
+            raise ConfigError(
+                f"controller.{name}",
+                "is missing: a controller needs n_message, message(t, q), "
+                "virtual_message(t) and control(t, q, r)",
+                hint="see coopsim.control.base.Controller and docs/API.md",
+            )
+    n_msg = getattr(controller, "n_message", None)
+    if isinstance(n_msg, bool) or not isinstance(n_msg, int | np.integer) or n_msg < 1:
+        raise ConfigError(
+            "controller.n_message", "must be an integer >= 1 (values each agent sends)", value=n_msg
+        )
+    try:
+        probe = copy.deepcopy(controller)
+    except Exception:  # an uncopyable controller is probed as it is
+        probe = controller
+    q = np.array(q0, dtype=float)
+    shapes = (
+        ("message", lambda: probe.message(0.0, q), (m, n_msg)),
+        ("control", lambda: probe.control(0.0, q, np.zeros((m, n_msg))), (m, 2)),
+    )
+    for name, call, shape in shapes:
+        _finite(name, check_output(name, call(), shape))
+    v = probe.virtual_message(0.0)
+    if virtual and v is None:
+        raise ConfigError(
+            "controller.virtual_message",
+            "returned None, but the scenario has a virtual agent (virtual_agent): it must "
+            f"return its broadcast, shape ({n_msg},)",
+        )
+    if v is not None:
+        if not virtual:
+            raise ConfigError(
+                "controller.virtual_message",
+                "returned a message, but the scenario has no virtual agent: return None",
+            )
+        _finite("virtual_message", check_output("virtual_message", v, (n_msg,)))
+
+
+def _finite(method: str, arr: np.ndarray) -> None:
+    if not np.isfinite(arr).all():
+        raise ConfigError(
+            f"controller.{method}",
+            f"returned non-finite values at t = 0 (shape {arr.shape})",
+            hint="check the controller's arithmetic on the initial states",
+        )

@@ -31,68 +31,117 @@ from coopsim.control.base import VirtualLaw
 
 
 class SigmaProcessController:
-    """Theorems 1-6, vectorised over agents. ``mu`` = [mu_3, ..., mu_n]."""
+    """Theorems 1-6, vectorised over agents and over a batch of B runs.
+
+    Per-run parameters have a leading B axis (a scalar or one row is one run): gamma,
+    beta (B,), ``mu`` = [mu_3, ..., mu_n] (B, n-2), ``hold`` (B,) s, ``virtual`` one
+    VirtualLaw per run (all None or none None). The methods take the controller's clock
+    t (B,) or a float, and states q (B, m, n); a single run's q (m, n) with a float t
+    works too (a batch of one) and returns (m, ...) arrays.
+    """
 
     n_message = 2
+    batched = True
 
     def __init__(
         self,
         n: int,
-        gamma: float,
-        beta: float,
+        gamma,
+        beta,
         mu,
-        virtual: VirtualLaw | None = None,
-        hold: float = 0.0,
+        virtual: VirtualLaw | list[VirtualLaw | None] | None = None,
+        hold=0.0,
     ):
         self.n = n
-        gh = gamma * hold
-        self._avg = 1.0 if gh == 0 else -np.expm1(-gh) / gh  # mean of e^{-gamma s} over a step
-        self.gamma = float(gamma)
-        self.beta = float(beta)
-        self.mu = np.asarray(mu, dtype=float).reshape(n - 2)
-        self.virtual = virtual
+        self.gamma = np.atleast_1d(np.asarray(gamma, dtype=float))
+        self.B = self.gamma.size
+        self.beta = np.broadcast_to(np.asarray(beta, dtype=float), (self.B,)).copy()
+        self.mu = np.broadcast_to(
+            np.asarray(mu, dtype=float).reshape(-1, n - 2), (self.B, n - 2)
+        ).copy()
+        gh = self.gamma * np.broadcast_to(np.asarray(hold, dtype=float), (self.B,))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            avg = -np.expm1(-gh) / gh  # mean of e^{-gamma s} over a step
+        self._avg = np.where(gh == 0, 1.0, avg)
+        laws = virtual if isinstance(virtual, list) else [virtual] * self.B
+        self.virtual = laws[0] if self.B == 1 else laws
+        self._virtual = _virtual_arrays(laws, self.gamma, self.beta)
         self._k = np.arange(3, n + 1)  # state index k of x_k, k = 3..n
-        self._gain = (self._k - 2) * self.gamma * self.mu  # (k-2) gamma mu_k
+        self._gain = (self._k - 2) * self.gamma[:, None] * self.mu  # (B, n-2)
         self._cache = (None, None, None, None)  # sigma of the last message() call
 
-    def eta(self, t: float) -> float:
+    def eta(self, t) -> np.ndarray:
+        """eta = beta e^{-gamma t} (B,) (eq. 7, solved exactly: Remark 7)."""
         return self.beta * np.exp(-self.gamma * t)
 
-    def sigma(self, t: float, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Eq. (11): x2 (m,) and x_3..x_n (m, n-2)."""
-        scale = np.exp(self.gamma * t) ** (self._k - 2)  # (beta / eta)^{k-2}
-        x = q[:, 2:] * scale
-        x2 = q[:, 1] - x @ self.mu
+    def sigma(self, t, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. (11): x2 (B, m) and x_3..x_n (B, m, n-2), for q (B, m, n)."""
+        scale = np.exp(self.gamma * t)[:, None] ** (self._k - 2)  # (beta / eta)^{k-2}
+        x = q[..., 2:] * scale[:, None, :]
+        x2 = q[..., 1] - np.einsum("bmk,bk->bm", x, self.mu)
         return x2, x
 
-    def message(self, t: float, q: np.ndarray) -> np.ndarray:
+    def message(self, t, q: np.ndarray) -> np.ndarray:
+        """(q1, x2) of each agent: (B, m, 2), or (m, 2) for a single run's q (m, n)."""
+        q, t, single = _batch(q, t)
         x2, x = self.sigma(t, q)
         self._cache = (t, q, x2, x)
-        y = np.empty((q.shape[0], 2))
-        y[:, 0] = q[:, 0]
-        y[:, 1] = x2
-        return y
+        y = np.empty((*q.shape[:2], 2))
+        y[..., 0] = q[..., 0]
+        y[..., 1] = x2
+        return y[0] if single else y
 
-    def virtual_message(self, t: float) -> np.ndarray | None:
-        v = self.virtual
-        if v is None:
+    def virtual_message(self, t):
+        """The virtual agent's (q10, x20): (B, 2), (2,) for a single run, or None."""
+        if self._virtual is None:
             return None
-        if v.kind == "fixed":
-            return np.array([-self.beta / self.gamma * np.exp(-self.gamma * t), 0.0])
-        return np.array([v.q10_0 * np.exp(-v.alpha10 * t), v.x20_0 * np.exp(-v.alpha20 * t)])
+        a, ra, c, rc = self._virtual
+        tt = np.broadcast_to(np.asarray(t, dtype=float), (self.B,))
+        out = np.empty((self.B, 2))
+        out[:, 0] = a * np.exp(-ra * tt)
+        out[:, 1] = c * np.exp(-rc * tt)
+        return out[0] if np.ndim(t) == 0 and self.B == 1 else out
 
-    def control(self, t: float, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    def control(self, t, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """u = (u1, u2) (B, m, 2) by (6)-(7), (14) (or (29)-(30) with delayed r)."""
+        q, t, single = _batch(q, t)
+        r = r[None] if single else r
         eta = self.eta(t)
         ct, cq, x2, x = self._cache
-        if ct != t or cq is not q:
+        if cq is not q or ct is None or not np.array_equal(ct, t):
             x2, x = self.sigma(t, q)
-        u1 = -r[:, 0] + eta * self._avg
-        ratio = self.beta * u1 / eta  # beta u1 / eta
-        mux = x @ self.mu
-        comp = x @ self._gain + self.mu[0] * (x2 + mux) * ratio
-        if self.n > 3:
-            comp = comp + (x[:, :-1] @ self.mu[1:]) * ratio  # sum_{k>=4} mu_k x_{k-1}
-        u = np.empty((q.shape[0], 2))
-        u[:, 0] = u1
-        u[:, 1] = comp - r[:, 1]
-        return u
+        u1 = -r[..., 0] + (eta * self._avg)[:, None]
+        ratio = self.beta[:, None] * u1 / eta[:, None]  # beta u1 / eta
+        mux = np.einsum("bmk,bk->bm", x, self.mu)
+        comp = np.einsum("bmk,bk->bm", x, self._gain) + self.mu[:, :1] * (x2 + mux) * ratio
+        if self.n > 3:  # sum_{k>=4} mu_k x_{k-1}
+            comp = comp + np.einsum("bmk,bk->bm", x[..., :-1], self.mu[:, 1:]) * ratio
+        u = np.empty((*q.shape[:2], 2))
+        u[..., 0] = u1
+        u[..., 1] = comp - r[..., 1]
+        return u[0] if single else u
+
+
+def _batch(q: np.ndarray, t) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(q (B, m, n), t (B,), single): a single run's (m, n) and float t become a batch of one."""
+    q = np.asarray(q, dtype=float)
+    single = q.ndim == 2
+    if single:
+        q = q[None]
+    return q, np.broadcast_to(np.asarray(t, dtype=float), (q.shape[0],)), single
+
+
+def _virtual_arrays(laws, gamma, beta):
+    """The virtual agent of each run as q10 = a e^{-ra t}, x20 = c e^{-rc t}: eqs. (19)-(20)
+    (a = -beta/gamma, ra = gamma, c = 0) or eq. (25) (q10(0), alpha10, x20(0), alpha20)."""
+    if all(v is None for v in laws):
+        return None
+    if any(v is None for v in laws):
+        raise ValueError("either every run of a batch has a virtual agent or none has")
+    a, ra, c, rc = (np.empty(len(laws)) for _ in range(4))
+    for b, v in enumerate(laws):
+        if v.kind == "fixed":
+            a[b], ra[b], c[b], rc[b] = -beta[b] / gamma[b], gamma[b], 0.0, 0.0
+        else:
+            a[b], ra[b], c[b], rc[b] = v.q10_0, v.alpha10, v.x20_0, v.alpha20
+    return a, ra, c, rc

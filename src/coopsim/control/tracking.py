@@ -30,79 +30,140 @@ from coopsim.model.reference import ReferenceTable
 
 
 class TrackingController:
-    """Controllers (48)-(49) [(54)-(55) with delayed r], optionally with virtual agent (52)-(53).
+    """Controllers (48)-(49) [(54)-(55) with delayed r], optionally with virtual agent (52)-(53),
+    vectorised over agents and over a batch of B runs.
 
-    ``reference_table`` holds qd (K, n), w (K, n-1) = w1..w1^[n-2], w2 (K,) at t = t0 + k dt.
-    ``alpha`` = [alpha_3..alpha_n] > 0 (or one number).
+    ``reference_table`` holds qd (K, n), w (K, n-1) = w1..w1^[n-2], w2 (K,) at t = t0 + k dt;
+    a batch gives one table per run (a list; same K). ``alpha`` = [alpha_3..alpha_n] > 0 (or
+    one number), (B, n-2) per run. ``dt`` may differ per run (B,). The methods take the
+    controller's clock t (B,) or a float and states q (B, m, n); a single run's q (m, n) with
+    a float t works too and returns (m, ...) arrays.
     """
 
     n_message = 2
+    batched = True
 
     def __init__(
         self,
         n: int,
         alpha,
-        reference_table: ReferenceTable,
+        reference_table: ReferenceTable | list[ReferenceTable],
         virtual: bool,
         *,
-        dt: float,
+        dt,
         t0: float = 0.0,
     ):
-        self.bs = Backstepping(n, alpha)
+        tables = reference_table if isinstance(reference_table, list) else [reference_table]
+        self.B = len(tables)
+        alpha = np.asarray(alpha, dtype=float)
+        rows = alpha.reshape(-1, alpha.shape[-1]) if alpha.ndim == 2 else alpha[None]
+        self.bs = Backstepping(n, rows[0])
         self.n = self.bs.n
-        if not (np.isfinite(dt) and dt > 0):
+        self.alpha = np.broadcast_to(
+            np.stack([Backstepping(n, a).alpha for a in rows]), (self.B, self.n - 2)
+        ).copy()
+        dts = np.broadcast_to(np.asarray(dt, dtype=float), (self.B,)).copy()
+        if not (np.isfinite(dts).all() and (dts > 0).all()):
             raise ConfigError("control_step", "the control step must be positive", value=dt)
-        self.dt, self.t0 = float(dt), float(t0)
+        self.dt, self.t0 = (float(dts[0]) if self.B == 1 else dts), float(t0)
+        self._dt = dts
         self.virtual = bool(virtual)
-        tab = reference_table
-        k = tab.t.shape[0]
-        if tab.qd.shape != (k, self.n) or tab.w.shape != (k, self.n - 1) or tab.w2.shape != (k,):
-            raise ValueError(
-                f"reference table shapes qd {tab.qd.shape}, w {tab.w.shape}, w2 {tab.w2.shape} "
-                f"do not fit n = {self.n} and {k} ticks: expected ({k}, {self.n}), "
-                f"({k}, {self.n - 1}), ({k},)"
-            )
-        grid = self.t0 + self.dt * np.arange(k)
-        if not np.allclose(tab.t, grid, rtol=0.0, atol=1e-9 * max(1.0, abs(grid[-1]))):
-            raise ValueError(
-                f"the reference table is not on the control grid t0 + k dt (t0 = {self.t0}, "
-                f"dt = {self.dt}); tabulate it on that grid"
-            )
-        self._table = tab
-        self._qd, self._w, self._w2 = tab.qd, tab.w, tab.w2
-        self._zero = np.zeros(2)
+        for tab, h in zip(tables, dts, strict=True):
+            k = tab.t.shape[0]
+            if (
+                tab.qd.shape != (k, self.n)
+                or tab.w.shape != (k, self.n - 1)
+                or tab.w2.shape != (k,)
+            ):
+                raise ValueError(
+                    f"reference table shapes qd {tab.qd.shape}, w {tab.w.shape}, w2 "
+                    f"{tab.w2.shape} do not fit n = {self.n} and {k} ticks: expected ({k}, "
+                    f"{self.n}), ({k}, {self.n - 1}), ({k},)"
+                )
+            grid = self.t0 + h * np.arange(k)
+            if not np.allclose(tab.t, grid, rtol=0.0, atol=1e-9 * max(1.0, abs(grid[-1]))):
+                raise ValueError(
+                    f"the reference table is not on the control grid t0 + k dt (t0 = {self.t0}, "
+                    f"dt = {h}); tabulate it on that grid"
+                )
+        if len({tab.t.shape[0] for tab in tables}) != 1:
+            raise ValueError("the runs of a batch need reference tables of one length")
+        self._shared = all(tab is tables[0] for tab in tables)
+        if self._shared:  # (K, ...) indexed by each run's tick
+            self._qd, self._w, self._w2 = tables[0].qd, tables[0].w, tables[0].w2
+        else:  # (B, K, ...)
+            self._qd = np.stack([tab.qd for tab in tables])
+            self._w = np.stack([tab.w for tab in tables])
+            self._w2 = np.stack([tab.w2 for tab in tables])
+        self._rows = np.arange(self.B)
+        self._last_k = self._qd.shape[-2] - 1
+        self._zero = np.zeros((self.B, 2))
 
-    def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
-        """(q^d (n,), w (n-1,), w2) at controller time t: indexed at a grid time,
-        interpolated between; an error outside the table."""
-        x = (t - self.t0) / self.dt
-        k = round(x)
-        if not -1e-6 <= x <= self._qd.shape[0] - 1 + 1e-6:
-            end = self.t0 + self.dt * (self._qd.shape[0] - 1)
+    def reference(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q^d (B, n), w (B, n-1), w2 (B,)) at controller times t (B,): indexed at a grid
+        time, linear between grid times (a time-governed clock); an error outside the table.
+        For a float t and one run: (n,), (n-1,) and a float."""
+        single = np.ndim(t) == 0 and self.B == 1
+        tt = np.broadcast_to(np.asarray(t, dtype=float), (self.B,))
+        x = (tt - self.t0) / self._dt
+        if not ((x >= -1e-6) & (x <= self._last_k + 1e-6)).all():
+            end = self.t0 + self._dt * self._last_k
             raise ValueError(f"t = {t!r} is outside the reference table [{self.t0}, {end}]")
-        if abs(x - k) <= 1e-6:
+        k = np.rint(x).astype(np.int64)
+        on = np.abs(x - k) <= 1e-6
+        qd, w, w2 = self._take(k)
+        if not on.all():  # between grid points: linear
+            i = np.minimum(np.floor(x).astype(np.int64), self._last_k - 1)
+            lo, hi = self._take(i), self._take(i + 1)
+            a = np.where(on, 0.0, x - i)
+            blend = [
+                v0 + (v1 - v0) * (a[:, None] if v0.ndim == 2 else a)
+                for v0, v1 in zip(lo, hi, strict=True)
+            ]
+            qd, w, w2 = (
+                np.where((on[:, None] if v.ndim == 2 else on), v, b)
+                for v, b in zip((qd, w, w2), blend, strict=True)
+            )
+        if single:
+            return qd[0], w[0], float(w2[0])
+        return qd, w, w2
+
+    def _take(self, k: np.ndarray):
+        if self._shared:
             return self._qd[k], self._w[k], self._w2[k]
-        at = self._table.at(np.array([t]))
-        return at.qd[0], at.w[0], at.w2[0]
+        return self._qd[self._rows, k], self._w[self._rows, k], self._w2[self._rows, k]
 
-    def transformed(self, t: float, q: np.ndarray) -> np.ndarray:
-        """z (m, n) of eq. (42) at controller time t (for recording)."""
-        qd, w, _ = self.reference(t)
-        return self.bs.z(q, qd, w)
+    def transformed(self, t, q: np.ndarray) -> np.ndarray:
+        """z (B, m, n) of eq. (42) at controller time t (for recording); (m, n) for one run."""
+        single = np.asarray(q).ndim == 2
+        qb = np.asarray(q, dtype=float)[None] if single else np.asarray(q, dtype=float)
+        qd, w, _ = self._batched_reference(t)
+        z = self.bs.terms_batch(qb, qd, w, self.alpha)[0]
+        return z[0] if single else z
 
-    def message(self, t: float, q: np.ndarray) -> np.ndarray:
-        """(z1_j, z2_j) of each agent, (m, 2): what the relative sums in (48)-(49) are made of."""
-        return self.transformed(t, q)[:, :2]
+    def _batched_reference(self, t):
+        qd, w, w2 = self.reference(np.broadcast_to(np.asarray(t, dtype=float), (self.B,)))
+        return qd, w, w2
 
-    def virtual_message(self, t: float) -> np.ndarray | None:
+    def message(self, t, q: np.ndarray) -> np.ndarray:
+        """(z1_j, z2_j) of each agent, (B, m, 2) or (m, 2): what the relative sums in
+        (48)-(49) are made of."""
+        return self.transformed(t, q)[..., :2]
+
+    def virtual_message(self, t):
         """Virtual agent 0, eqs. (52)-(53): (z10, z20) = (0, 0); None without one."""
-        return self._zero.copy() if self.virtual else None
+        if not self.virtual:
+            return None
+        return self._zero[0].copy() if np.ndim(t) == 0 and self.B == 1 else self._zero.copy()
 
-    def control(self, t: float, q: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """u = (u1, u2) (m, 2) by (48)-(49), or (54)-(55) when r is delayed."""
-        qd, w, w2 = self.reference(t)
-        _, a, b = self.bs.terms(q, qd, w)
-        u = np.empty((q.shape[0], 2))
-        u[:, 0] = w[0] - r[:, 0]  # (48)
-        u[:, 1] = w2 - r[:, 1] + a - r[:, 0] * b  # (49): u1 - w1 = -r[:, 0]
-        return u
+    def control(self, t, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """u = (u1, u2) (B, m, 2) by (48)-(49), or (54)-(55) when r is delayed."""
+        single = np.asarray(q).ndim == 2
+        qb = np.asarray(q, dtype=float)[None] if single else np.asarray(q, dtype=float)
+        rb = r[None] if single else r
+        qd, w, w2 = self._batched_reference(t)
+        _, a, b = self.bs.terms_batch(qb, qd, w, self.alpha)
+        u = np.empty((*qb.shape[:2], 2))
+        u[..., 0] = w[:, :1] - rb[..., 0]  # (48)
+        u[..., 1] = w2[:, None] - rb[..., 1] + a - rb[..., 0] * b  # (49): u1 - w1 = -r[..., 0]
+        return u[0] if single else u

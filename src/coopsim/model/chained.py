@@ -166,13 +166,13 @@ def unicycle_arc_step(pose: np.ndarray, v: np.ndarray, h: float) -> np.ndarray:
     heading theta + v2 h / 2 (the straight line when v2 = 0). The kinematic plant's
     zero-order-hold step, exact where RK4 would be fourth order.
     """
-    th = pose[:, 2]
-    half = (0.5 * h) * v[:, 1]
+    th = pose[..., 2]
+    half = (0.5 * h) * v[..., 1]
     sinc = np.divide(np.sin(half), half, out=np.ones_like(half), where=half != 0.0)
-    chord = (h * v[:, 0]) * sinc
+    chord = (h * v[..., 0]) * sinc
     mid = th + half
     out = np.empty_like(pose)
-    out[:, 0] = pose[:, 0] + chord * np.cos(mid)
-    out[:, 1] = pose[:, 1] + chord * np.sin(mid)
-    out[:, 2] = th + 2.0 * half
+    out[..., 0] = pose[..., 0] + chord * np.cos(mid)
+    out[..., 1] = pose[..., 1] + chord * np.sin(mid)
+    out[..., 2] = th + 2.0 * half
     return out

@@ -27,50 +27,56 @@ import numpy as np
 
 
 class Clock:
-    """The controller's clock: lambda = 1 / kappa for every tick (``physics.time_scale``)."""
+    """The controller's clock of B runs: lambda = 1 / kappa every tick (``physics.time_scale``,
+    a float or (B,))."""
 
-    def __init__(self, kappa: float = 1.0):
-        self.kappa = float(kappa)
+    def __init__(self, kappa=1.0):
+        self.kappa = np.atleast_1d(np.asarray(kappa, dtype=float))
+        self.B = self.kappa.size
         self._rate = 1.0 / self.kappa
-        self._ticks = 0
-        self._slowed = 0
-        self._min = self._rate
-        self._sum = 0.0
+        self._ticks = np.zeros(self.B, dtype=np.int64)
+        self._slowed = np.zeros(self.B, dtype=np.int64)
+        self._min = self._rate.copy()
+        self._sum = np.zeros(self.B)
 
     @property
-    def fixed_rate(self) -> float | None:
-        """lambda if it is the same every tick (then the loop keeps s on the grid
+    def fixed_rate(self) -> np.ndarray | None:
+        """lambda (B,) if it is the same every tick (then the loop keeps s on the grid
         k lambda dt exactly), else None."""
         return self._rate
 
-    def rate(self, cmd: np.ndarray) -> float:
-        """lambda for this tick, given the law's command (m, 2) at lambda = 1."""
-        return self._count(self._rate)
+    def rate(self, cmd: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
+        """lambda (B,) for this tick, given the law's commands (B, m, 2) at lambda = 1;
+        only the ``active`` runs (B,) bool are counted in the statistics."""
+        return self._count(self._rate.copy(), active)
 
-    def _count(self, lam: float) -> float:
-        self._ticks += 1
-        self._sum += lam
-        self._slowed += lam < 1.0
-        self._min = min(self._min, lam)
+    def _count(self, lam: np.ndarray, active: np.ndarray | None) -> np.ndarray:
+        on = np.ones(self.B, dtype=bool) if active is None else active
+        self._ticks += on
+        self._sum += np.where(on, lam, 0.0)
+        self._slowed += on & (lam < 1.0)
+        self._min = np.where(on, np.minimum(self._min, lam), self._min)
         return lam
 
-    def stats(self) -> dict:
-        """lambda's minimum and mean over the ticks, and the fraction of ticks slowed."""
-        n = max(self._ticks, 1)
+    def stats(self, b: int = 0) -> dict:
+        """Run b's lambda minimum and mean over its ticks, and the fraction of ticks slowed."""
+        n = max(int(self._ticks[b]), 1)
+        ran = self._ticks[b] > 0
         return {
-            "time_scale": self.kappa,
-            "lambda_min": self._min if self._ticks else None,
-            "lambda_mean": self._sum / n if self._ticks else None,
-            "fraction_slowed": self._slowed / n,
+            "time_scale": float(self.kappa[b]),
+            "lambda_min": float(self._min[b]) if ran else None,
+            "lambda_mean": float(self._sum[b] / n) if ran else None,
+            "fraction_slowed": float(self._slowed[b] / n),
         }
 
 
 class Governor(Clock):
-    """lambda chosen each tick from the wheel-rate targets (module docstring).
+    """lambda chosen each tick from the wheel-rate targets (module docstring), B runs.
 
-    ik     (2, 2): wheel-rate targets (w_L, w_R) = ik @ (v1, v2), rad/s per
+    ik     (2, 2) or (B, 2, 2): wheel-rate targets (w_L, w_R) = ik @ (v1, v2), rad/s per
            (scenario unit/s, rad/s): ik = [[scale/r, -b/(2r)], [scale/r, b/(2r)]]
-    limit  the wheel speed limit, rad/s
+    limit  the wheel speed limit, rad/s; margin, kappa, accel (rad/s^2, None: none),
+           min_lambda: floats or (B,)
     dt     the control step, s (for the acceleration bound)
     """
 
@@ -78,56 +84,62 @@ class Governor(Clock):
         self,
         *,
         ik: np.ndarray,
-        limit: float,
-        margin: float,
+        limit,
+        margin,
         dt: float,
-        kappa: float = 1.0,
-        accel: float | None = None,
-        min_lambda: float = 0.01,
+        kappa=1.0,
+        accel=None,
+        min_lambda=0.01,
     ):
-        super().__init__(kappa)
-        self._ikt = np.asarray(ik, dtype=float).T.copy()
-        self._cap = margin * limit
-        self._step = None if accel is None else accel * dt
-        self._floor = float(min_lambda)
+        ik = np.asarray(ik, dtype=float)
+        nb = ik.shape[0] if ik.ndim == 3 else np.size(kappa)
+        super().__init__(np.broadcast_to(np.asarray(kappa, dtype=float), (nb,)))
+        self._ikt = np.broadcast_to(ik, (self.B, 2, 2)).transpose(0, 2, 1).copy()
+        cap = np.asarray(margin, dtype=float) * np.asarray(limit, dtype=float)
+        self._cap = np.broadcast_to(cap, (self.B,)).copy()
+        acc = np.array(
+            [
+                np.inf if a is None else float(a)
+                for a in np.broadcast_to(np.asarray(accel, dtype=object), (self.B,))
+            ]
+        )
+        self._step = acc * dt  # inf: no bound
+        self._floor = np.broadcast_to(np.asarray(min_lambda, dtype=float), (self.B,)).copy()
         self._prev: np.ndarray | None = None  # the wheel targets applied last tick
-        self._accel_limited = 0
+        self._accel_limited = np.zeros(self.B, dtype=np.int64)
 
     @property
     def fixed_rate(self) -> None:
         return None
 
-    def rate(self, cmd: np.ndarray) -> float:
-        w = cmd @ self._ikt  # (m, 2) wheel-rate targets at lambda = 1
-        peak = float(np.abs(w).max())
-        lam = self._rate if peak * self._rate <= self._cap else self._cap / peak
-        if self._step is not None:
+    def rate(self, cmd: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
+        w = np.einsum("bmi,bij->bmj", cmd, self._ikt)  # (B, m, 2) wheel-rate targets
+        peak = np.abs(w).max(axis=(1, 2))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = np.where(peak * self._rate <= self._cap, self._rate, self._cap / peak)
+        if self._prev is not None and np.isfinite(self._step).any():
             lam = self._accel(w, lam)
-        lam = max(lam, self._floor)
-        self._prev = lam * w
-        return self._count(lam)
+        lam = np.maximum(lam, self._floor)
+        self._prev = lam[:, None, None] * w
+        return self._count(lam, active)
 
-    def _accel(self, w: np.ndarray, lam: float) -> float:
+    def _accel(self, w: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """The largest lambda <= lam with |lambda w - w_prev| <= accel dt where possible."""
-        if self._prev is None:
-            return lam
-        prev, step = self._prev, self._step
+        prev, step = self._prev, self._step[:, None, None]
         moving = np.abs(w) > 1e-12
-        if not moving.any():
-            return lam
-        wm, pm = w[moving], prev[moving]
-        lo = (pm - step) / wm
-        hi = (pm + step) / wm
+        safe = np.where(moving, w, 1.0)
+        lo = np.where(moving, (prev - step) / safe, -np.inf)
+        hi = np.where(moving, (prev + step) / safe, np.inf)
         lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
-        top = min(lam, float(hi.min()))
-        if top < float(lo.max()) or top <= 0.0:  # the law asks more than accel allows
-            self._accel_limited += 1
-            return lam
-        return top
+        top = np.minimum(lam, hi.min(axis=(1, 2)))
+        ok = (top >= lo.max(axis=(1, 2))) & (top > 0.0) & np.isfinite(self._step)
+        limited = np.isfinite(self._step) & moving.any(axis=(1, 2)) & ~ok
+        self._accel_limited += limited  # the law asks more than accel allows
+        return np.where(ok, top, lam)
 
-    def stats(self) -> dict:
-        out = super().stats()
-        out["accel_limited"] = self._accel_limited
+    def stats(self, b: int = 0) -> dict:
+        out = super().stats(b)
+        out["accel_limited"] = int(self._accel_limited[b])
         return out
 
 

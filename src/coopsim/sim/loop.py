@@ -1,34 +1,36 @@
-"""The simulation loop. Its phase order, written down once:
+"""The simulation loop, for a batch of B runs of one scenario's variants (B = 1 for a
+single run: the same code). Its phase order, written down once:
 
-    for each control tick k of physical time (t = k dt), controller clock s:
-      1. measure    y = plant.state()                    (poses or chained state)
+    for each control tick k of physical time (t = k dt), each run's controller clock s:
+      1. measure    y = plant.state()                    (B, m, d) poses or chained states
       2. transform  q = agents.to_chained(y)             (58)/(62), identity for chained
       3. broadcast  Y = [virtual_message(s); message(s, q)]
       4. comms      r = network.exchange(k, Y, positions) (delay, loss, switching; physical time)
       5. control    u = controller.control(s, q, r)
       6. actuate    c = agents.to_command(u, q)          (v1, v2) for robots
       7. govern     lambda = clock.rate(c); c = lambda c (sim/governor.py; 1 without one)
-      8. filter     c = safety.filter(y, c)              (collision avoidance; when on)
+      8. filter     c = safety[b].filter(y[b], c[b])     (collision avoidance; when on)
       9. check      state and command finite and within output.divergence_bound
      10. record, then plant.step(c) holds c for dt (the plant checks its own health);
          s += lambda dt
 
-The run ends when the controller's clock reaches ``duration`` (exactly: the last tick's
-lambda is cut to land on it), so a governed run takes longer in physical time.
-On the first tick the controller's outputs are checked against its declared shapes
-(``n_message``): a ConfigError naming the method and the shape expected.
-A DivergedError or KeyboardInterrupt stops the loop; the record keeps what was done.
+A run ends when its controller clock reaches its ``duration`` (exactly: a governed run's
+last lambda is cut to land on it), so a governed run takes longer in physical time; or
+when it diverges (a failed check or plant health). An ended run is frozen (its plant no
+longer moves, its rows stop at its end) while the others go on. On the first tick the
+controller's outputs are checked against its declared shapes (``n_message``): a
+ConfigError naming the method and the shape expected. A KeyboardInterrupt stops every
+run; the record keeps what was done.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from coopsim.control.base import Controller, check_output
-from coopsim.errors import DivergedError
+from coopsim.errors import ConfigError
 from coopsim.sim.comms import Network
 from coopsim.sim.governor import Clock
 from coopsim.sim.plants import Plant
@@ -45,6 +47,34 @@ class Outcome:
     plant: dict | None = None  # the plant's description (Plant.describe())
     s_end: float | None = None  # controller time reached, s
     stats: dict = field(default_factory=dict)  # clock and safety-filter statistics
+    run: int = 0  # the run's index in its batch
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """This run's arrays (coopsim.sim.record.Record.arrays)."""
+        return self.record.arrays(self.run)
+
+
+class SingleRun:
+    """A controller written for one run ((m, n) states, float t: coopsim.control.base)
+    driven as a batch of one; its outputs are checked in its own shapes."""
+
+    batched = True
+
+    def __init__(self, controller):
+        self.inner = controller
+        self.n_message = controller.n_message
+
+    def message(self, t, q):
+        out = self.inner.message(float(t[0]), q[0])
+        return check_output("message", out, (q.shape[1], self.n_message))[None]
+
+    def virtual_message(self, t):
+        v = self.inner.virtual_message(float(np.asarray(t).reshape(-1)[0]))
+        return None if v is None else check_output("virtual_message", v, (self.n_message,))[None]
+
+    def control(self, t, q, r):
+        out = self.inner.control(float(t[0]), q[0], r[0])
+        return check_output("control", out, (q.shape[1], 2))[None]
 
 
 def simulate(
@@ -59,8 +89,8 @@ def simulate(
     clock: Clock | None = None,
     safety=None,
 ) -> Outcome:
-    """Run until the controller's clock reaches ``steps * dt`` s; never raises for
-    divergence or Ctrl-C.
+    """Run one run until its controller's clock reaches ``steps * dt`` s; never raises for
+    divergence or Ctrl-C. (Batches: :class:`Loop` and :meth:`Loop.run`.)
 
     agents   the agent model (UnicycleAgents or ChainedAgents, coopsim.sim.plants)
     bound    a state or command beyond it in absolute value ends the run as diverged
@@ -81,13 +111,17 @@ def simulate(
         dt=dt,
         bound=bound,
         clock=clock,
-        safety=safety,
+        safety=None if safety is None else [safety],
     )
-    return loop.run()
+    return loop.run()[0]
 
 
 class Loop:
-    """The loop of the module docstring, one tick per :meth:`step` (:meth:`run` runs all)."""
+    """The loop of the module docstring, one tick of every run per :meth:`step`.
+
+    duration  s of controller time, a float or (B,) per run
+    safety    one filter per run (or None)
+    """
 
     def __init__(
         self,
@@ -96,135 +130,221 @@ class Loop:
         controller: Controller,
         network: Network,
         *,
-        duration: float,
+        duration,
         dt: float,
-        bound: float,
+        bound,
         clock: Clock | None = None,
-        safety=None,
+        safety: list | None = None,
     ):
+        if not getattr(controller, "batched", False):
+            controller = SingleRun(controller)
         self.plant, self.agents, self.controller, self.network = plant, agents, controller, network
-        self.dt, self.bound, self.duration = float(dt), float(bound), float(duration)
+        self.B = plant.B
+        if isinstance(controller, SingleRun) and self.B != 1:
+            raise ValueError("a controller written for one run drives batches of one")
+        self.dt = float(dt)
+        self.duration = np.broadcast_to(np.asarray(duration, dtype=float), (self.B,)).copy()
+        self.bound = np.broadcast_to(np.asarray(bound, dtype=float), (self.B,)).copy()
         self.clock = clock
         self.safety = safety
         # A constant-rate clock lands on the grid s_k = k (lambda dt) exactly; a governed
         # one accumulates lambda dt and cuts the last tick to land on the duration.
-        self._fixed = 1.0 if clock is None else clock.fixed_rate
-        estimate = round(self.duration / (self.dt * (self._fixed or 1.0)))
-        self.truth = plant.true_state()
-        self.q_true = agents.to_chained(self.truth)
+        rate = np.ones(self.B) if clock is None else clock.fixed_rate
+        self._rate = None if rate is None else np.asarray(rate, dtype=float)
+        per = self._rate if self._rate is not None else np.ones(self.B)
+        self._steps = np.rint(self.duration / (self.dt * per)).astype(np.int64)
+        truth = plant.true_state()
+        q_true = agents.to_chained(truth)
         self.m, self.n_msg = plant.m, controller.n_message
-        self.record = Record(estimate, self.m, self.truth.shape[1], self.q_true.shape[1], dt)
-        self.record.state[0], self.record.q[0], self.record.s[0] = self.truth, self.q_true, 0.0
-        self.virtual = controller.virtual_message(0.0)
+        rec = self.record = Record(
+            int(self._steps.max()), self.B, self.m, truth.shape[2], q_true.shape[2], dt
+        )
+        rec.state[0], rec.q[0], rec.s[0] = truth, q_true, 0.0
+        self.virtual = controller.virtual_message(np.zeros(self.B))
         if self.virtual is not None:
-            check_output("virtual_message", self.virtual, (self.n_msg,))
+            check_output("virtual_message", self.virtual, (self.B, self.n_msg))
         self.k = 0
-        self.s = 0.0
-        self._steps = estimate if self._fixed is not None else None
+        self.s = np.zeros(self.B)
+        self.ended = np.zeros(self.B, dtype=bool)
+        self.status = np.array(["running"] * self.B, dtype=object)
+        self.causes: dict[int, tuple[float, str, int | None]] = {}  # run -> (t, cause, robot)
+        self.last = None  # (r, graph index, ages) delivered by the comms at the last tick
+        self._grid = self._rate is not None  # s on the fixed-rate grid
+
+    @property
+    def active(self) -> np.ndarray:
+        """(B,) bool: the runs still going."""
+        return ~self.ended
 
     @property
     def done(self) -> bool:
-        """The controller's clock has reached the duration."""
-        if self._steps is not None:
+        """Every run has ended (its clock at its duration, or diverged)."""
+        return bool(self.ended.all())
+
+    def _due(self) -> np.ndarray:
+        """(B,) bool: the runs whose clock has reached their duration."""
+        if self._grid:
             return self.k >= self._steps
         return self.s >= self.duration * (1 - 1e-12)
 
-    def step(self) -> None:
-        """One control tick (phases 1-10); raises DivergedError."""
-        k, s, plant, agents, ctl = self.k, self.s, self.plant, self.agents, self.controller
-        if k >= self.record.capacity:  # a governed run outlasting the first allotment
-            self.record.reserve(2 * self.record.capacity + 1)
-        y = plant.state()
-        q = agents.to_chained(y)
-        msg = ctl.message(s, q)
-        if k == 0:
-            msg = check_output("message", msg, (self.m, self.n_msg))
-        if self.virtual is not None:
-            msg = np.vstack([ctl.virtual_message(s), msg])
-        r, graph, age = self.network.exchange(k, msg, y)
-        u = ctl.control(s, q, r)
-        if k == 0:
-            u = check_output("control", u, (self.m, 2))
-        cmd = agents.to_command(u, q)
-        lam = 1.0
-        if self.clock is not None:
-            lam = self.clock.rate(cmd)
-            if self._fixed is None and s + lam * self.dt > self.duration:
-                lam = max((self.duration - s) / self.dt, 0.0)  # land on the duration
-            cmd = lam * cmd
-        if self.safety is not None:
-            cmd = self.safety.filter(y, cmd)
-        truth = plant.true_state()
-        q_true = q if truth is y else agents.to_chained(truth)
-        _check(k * self.dt, truth, cmd, self.bound)
-        self.record.log_step(k, truth, q_true, s, u, cmd, lam, graph, age)
-        plant.step(cmd)
+    def step(self, command: np.ndarray | None = None) -> None:
+        """One control tick (phases 1-10) of every active run.
+
+        ``command`` (B, m, 2), the plant's command ((v1, v2) for robots, (u1, u2) for
+        chained agents), replaces phases 5-7 for this tick: the controller still broadcasts
+        and the comms still deliver (``last``), the safety filter still applies, and the
+        clock runs at physical rate (lambda = 1)."""
+        k, s, plant, agents, ctl, rec = (
+            self.k, self.s, self.plant, self.agents, self.controller, self.record,
+        )  # fmt: skip
+        if k >= rec.capacity:  # a governed run outlasting the first allotment
+            rec.reserve(2 * rec.capacity + 1)
+        active = ~self.ended
+        with np.errstate(all="ignore"):  # an ended run's numbers may be anything
+            y = plant.state()
+            q = agents.to_chained(y)
+            msg = ctl.message(s, q)
+            if k == 0:
+                msg = check_output("message", msg, (self.B, self.m, self.n_msg))
+            if self.virtual is not None:
+                msg = np.concatenate([ctl.virtual_message(s)[:, None, :], msg], axis=1)
+            r, graph, age = self.network.exchange(k, msg, y)
+            self.last = (r, graph, age)
+            lam = np.ones(self.B)
+            if command is not None:
+                cmd = np.asarray(command, dtype=float)
+                if cmd.shape != (self.B, self.m, 2):
+                    raise ConfigError(
+                        "command", f"has shape {cmd.shape}; expected {(self.B, self.m, 2)}"
+                    )
+                u = agents.to_inputs(cmd, q)
+            else:
+                u = ctl.control(s, q, r)
+                if k == 0:
+                    u = check_output("control", u, (self.B, self.m, 2))
+                cmd = agents.to_command(u, q)
+                if self.clock is not None:
+                    lam = self.clock.rate(cmd, active)
+                    if not self._grid:  # land on the duration
+                        lam = np.minimum(lam, np.maximum((self.duration - s) / self.dt, 0.0))
+                    cmd = lam[:, None, None] * cmd
+            if self.safety is not None:
+                cmd = cmd.copy()
+                for b in np.flatnonzero(active):
+                    cmd[b] = self.safety[b].filter(y[b], cmd[b])
+            truth = plant.true_state()
+            q_true = q if truth is y else agents.to_chained(truth)
+        bad = self._check(k * self.dt, truth, cmd, active)
+        rec.log_step(k, truth, q_true, s, u, cmd, lam, graph, age)
+        if bad.any():  # ended at tick k: keep the last good state as its final row
+            for b in np.flatnonzero(bad):
+                if not np.isfinite(truth[b]).all():
+                    rec.state[k, b] = rec.state[max(k - 1, 0), b]
+                    rec.q[k, b] = rec.q[max(k - 1, 0), b]
+            self._end(bad, k, "diverged")
+            active = active & ~bad
+        failed = plant.step(cmd, active)
         extras = plant.extras()
         if extras:
-            self.record.log_extras(k, extras)
+            rec.log_extras(k, extras)
+        if failed is not None and failed.any():  # tick k was logged; the step failed
+            failures = plant.failures
+            for b in np.flatnonzero(failed & active):
+                cause, robot = failures.get(int(b), ("plant health check failed", None))
+                self.causes[int(b)] = ((k + 1) * self.dt, cause, robot)
+            self._end(failed & active, k, "diverged")
+            active = active & ~failed
         self.k = k + 1
-        if self._fixed is None:
-            self.s = s + lam * self.dt
+        if command is not None:  # a user command breaks the constant-rate grid
+            self._grid = False
+        if self._grid:
+            self.s = np.where(active, self.k * (self._rate * self.dt), s)
         else:
-            self.s = self.k * (self._fixed * self.dt)
+            self.s = np.where(active, s + lam * self.dt, s)
+        finishing = active & self._due()
+        if finishing.any():
+            self._finish(finishing)
 
-    def finish(self) -> None:
-        """Log the final state (after the last tick)."""
+    def _finish(self, runs: np.ndarray) -> None:
+        """Log the final state of ``runs`` (their clocks reached the duration); a final
+        state that fails the check ends its run as diverged there."""
+        k, rec = self.k, self.record
         truth = self.plant.true_state()
-        q_true = self.agents.to_chained(truth)
-        _check(self.k * self.dt, truth, np.zeros((self.m, 2)), self.bound)
-        self.record.log_final(self.k, truth, q_true, self.s)
+        with np.errstate(all="ignore"):
+            q_true = self.agents.to_chained(truth)
+        bad = self._check(k * self.dt, truth, np.zeros((self.B, self.m, 2)), runs)
+        rec.log_state(k, runs, truth, q_true, self.s)
+        for b in np.flatnonzero(bad):
+            if not np.isfinite(truth[b]).all():  # keep the last good state
+                rec.state[k, b], rec.q[k, b] = rec.state[k - 1, b], rec.q[k - 1, b]
+        self._end(runs & ~bad, k, "completed")
+        self._end(bad, k, "diverged")
 
-    def run(self) -> Outcome:
-        """Tick until done; a divergence or Ctrl-C ends the run with the record so far."""
-        rec = self.record
+    def _end(self, runs: np.ndarray, k: int, status: str) -> None:
+        self.ended |= runs
+        self.record.end[runs] = k
+        self.status[runs] = status
+
+    def _check(self, t: float, y: np.ndarray, cmd: np.ndarray, runs: np.ndarray) -> np.ndarray:
+        """(B,) bool: the ``runs`` whose state or command is non-finite or beyond the
+        bound (the fast path is two reductions; NaN fails <=); causes in ``causes``."""
+        with np.errstate(invalid="ignore"):
+            big_y = np.abs(y).max(axis=2)  # (B, m)
+            big_c = np.abs(cmd).max(axis=2)
+        ok = (big_y.max(axis=1) <= self.bound) & (big_c.max(axis=1) <= self.bound)
+        bad = runs & ~ok
+        for b in np.flatnonzero(bad):
+            self.causes[int(b)] = (t, *_cause(y[b], cmd[b], big_y[b], big_c[b], self.bound[b]))
+        return bad
+
+    def run(self) -> list[Outcome]:
+        """Tick until every run has ended; a Ctrl-C ends them all with the record so far.
+        One outcome per run."""
         try:
             while not self.done:
                 self.step()
-            self.finish()
-            return self._outcome("completed", self.k * self.dt)
-        except DivergedError as exc:
-            k = self.k
-            rec.k = k
-            if not np.isfinite(rec.state[k]).all():  # diverged before tick k was logged
-                truth = self.plant.true_state()
-                if np.isfinite(truth).all():
-                    rec.state[k], rec.q[k] = truth, self.agents.to_chained(truth)
-                else:  # keep the last good row
-                    rec.state[k], rec.q[k] = rec.state[max(k - 1, 0)], rec.q[max(k - 1, 0)]
-                rec.s[k] = self.s
-            return self._outcome("diverged", exc.time, exc.cause, exc.robot)
         except KeyboardInterrupt:
-            k = self.k
-            rec.k = k if np.isfinite(rec.state[k]).all() else max(k - 1, 0)  # last logged tick
-            return self._outcome(
-                "interrupted", rec.k * self.dt, "interrupted by the user (SIGINT)"
-            )
+            self.interrupt()
+        return self.outcomes()
 
-    def _outcome(self, status: str, t_end: float, cause: str = "", robot=None) -> Outcome:
-        stats = {}
-        if self.clock is not None:
-            stats["clock"] = self.clock.stats()
-        if self.safety is not None:
-            stats["safety"] = self.safety.stats()
-        s_end = float(self.record.s[self.record.k])
-        if not math.isfinite(s_end):
-            s_end = self.s
-        return Outcome(status, self.record, t_end, cause, robot, s_end=s_end, stats=stats)
+    def interrupt(self, cause: str = "interrupted by the user (SIGINT)") -> None:
+        """End the active runs at their last fully logged tick (Ctrl-C, SIGTERM)."""
+        rec, k = self.record, self.k
+        for b in np.flatnonzero(~self.ended):
+            logged = k < len(rec.state) and np.isfinite(rec.state[k, b]).all()
+            rec.end[b] = k if logged else max(k - 1, 0)
+            self.causes[int(b)] = (rec.end[b] * self.dt, cause, None)
+        self.status[~self.ended] = "interrupted"
+        self.ended[:] = True
+
+    def outcomes(self) -> list[Outcome]:
+        """The runs' outcomes as they stand (a run still going reads as running)."""
+        out = []
+        for b in range(self.B):
+            status = str(self.status[b])
+            end = int(self.record.end[b]) if self.ended[b] else self.k
+            t_end, cause, robot = end * self.dt, "", None
+            if b in self.causes:
+                t_end, cause, robot = self.causes[b]
+            if status == "interrupted":
+                t_end = end * self.dt
+            stats = {}
+            if self.clock is not None:
+                stats["clock"] = self.clock.stats(b)
+            if self.safety is not None:
+                stats["safety"] = self.safety[b].stats()
+            s_end = float(self.record.s[end, b])
+            if not np.isfinite(s_end):
+                s_end = float(self.s[b])
+            out.append(Outcome(status, self.record, t_end, cause, robot, None, s_end, stats, b))
+        return out
 
 
-def _check(t: float, y: np.ndarray, cmd: np.ndarray, bound: float) -> None:
-    """Finite and within ``bound``; the fast path is two reductions (NaN fails <=)."""
-    if np.abs(y).max() <= bound and np.abs(cmd).max() <= bound:
-        return
+def _cause(y, cmd, big_y, big_c, bound) -> tuple[str, int]:
+    """(cause, robot 1..m) of a failed check of one run."""
     if not (np.isfinite(y).all() and np.isfinite(cmd).all()):
         bad = ~(np.isfinite(y).all(axis=1) & np.isfinite(cmd).all(axis=1))
-        robot = int(np.argmax(bad)) + 1
-        raise DivergedError(t, "non-finite state or command", robot)
-    big = np.abs(y).max(axis=1)
-    if big.max() > bound:
-        robot = int(np.argmax(big)) + 1
-        raise DivergedError(t, f"state beyond {bound:g} (runaway): {big.max():.3g}", robot)
-    big = np.abs(cmd).max(axis=1)
-    robot = int(np.argmax(big)) + 1
-    raise DivergedError(t, f"command beyond {bound:g} (runaway): {big.max():.3g}", robot)
+        return "non-finite state or command", int(np.argmax(bad)) + 1
+    if big_y.max() > bound:
+        return f"state beyond {bound:g} (runaway): {big_y.max():.3g}", int(np.argmax(big_y)) + 1
+    return f"command beyond {bound:g} (runaway): {big_c.max():.3g}", int(np.argmax(big_c)) + 1

@@ -1,14 +1,15 @@
-"""The trajectory record: arrays filled by the loop, saved as trajectory.npz.
+"""The trajectory record of B runs: arrays filled by the loop, one tick per row.
 
-Rows are control ticks of physical time: ``t`` (K+1,) physical time, ``s`` (K+1,) the
-controller's clock (equal to t unless the run is time-governed), ``state`` (K+1, m, d)
-plant state, ``q`` (K+1, m, n) chained state, ``u`` (K, m, 2) chained inputs of the law,
-``cmd`` (K, m, 2) plant commands as applied (after the governor and the safety filter),
-``lam`` (K,) the clock rate ds/dt, ``graph`` (K,) active graph index (-1 for a proximity
-graph), ``age`` (K, m) age in ticks of the oldest message each agent used, plus per-step
-plant extras (wheel torques and the like). A run that stops early keeps the rows it
-completed. The arrays grow (doubling) when a governed run needs more ticks than first
-allotted.
+Rows are control ticks of physical time, then runs: ``state`` (K+1, B, m, d) plant state,
+``q`` (K+1, B, m, n) chained state, ``s`` (K+1, B) the controller's clock (equal to the
+physical time unless the run is time-governed), ``u`` (K, B, m, 2) chained inputs of the
+law, ``cmd`` (K, B, m, 2) plant commands as applied (after the governor and the safety
+filter), ``lam`` (K, B) the clock rate ds/dt, ``graph`` (K, B) active graph index (-1 for a
+proximity graph), ``age`` (K, B, m) age in ticks of the oldest message each agent used,
+plus per-step plant extras (wheel torques and the like). Each run has its own last tick
+``end[b]`` (a run stops when its clock reaches its duration, or when it diverges):
+:meth:`arrays` gives run b's rows 0..end[b], as trajectory.npz holds them. The arrays grow
+(doubling) when a governed run needs more ticks than first allotted.
 """
 
 from __future__ import annotations
@@ -17,19 +18,19 @@ import numpy as np
 
 
 class Record:
-    def __init__(self, steps: int, m: int, d: int, n: int, dt: float):
+    def __init__(self, steps: int, B: int, m: int, d: int, n: int, dt: float):
         self.dt = dt
-        self.k = 0  # completed steps
-        self._m, self._d, self._n = m, d, n
+        self.B = B
+        self.end = np.zeros(B, dtype=np.int64)  # completed steps of each run
         self.capacity = 0
-        self.state = np.zeros((0, m, d))
-        self.q = np.zeros((0, m, n))
-        self.s = np.zeros(0)
-        self.u = np.zeros((0, m, 2))
-        self.cmd = np.zeros((0, m, 2))
-        self.lam = np.zeros(0)
-        self.graph = np.zeros(0, dtype=np.int16)
-        self.age = np.zeros((0, m), dtype=np.int32)
+        self.state = np.zeros((0, B, m, d))
+        self.q = np.zeros((0, B, m, n))
+        self.s = np.zeros((0, B))
+        self.u = np.zeros((0, B, m, 2))
+        self.cmd = np.zeros((0, B, m, 2))
+        self.lam = np.zeros((0, B))
+        self.graph = np.zeros((0, B), dtype=np.int16)
+        self.age = np.zeros((0, B, m), dtype=np.int32)
         self.extras: dict[str, np.ndarray] = {}
         self.reserve(steps)
 
@@ -49,6 +50,8 @@ class Record:
         self.capacity = steps
 
     def log_step(self, k, state, q, s, u, cmd, lam, graph, age) -> None:
+        """Tick k of every run (the loop logs frozen runs too; their rows past ``end`` are
+        not part of their arrays)."""
         if k >= self.capacity:
             self.reserve(max(2 * self.capacity, k + 1))
         self.state[k] = state
@@ -69,29 +72,29 @@ class Record:
                 )
             arr[k] = value
 
-    def log_final(self, k: int, state, q, s) -> None:
+    def log_state(self, k: int, runs: np.ndarray, state, q, s) -> None:
+        """The state of ``runs`` (B,) bool after their last tick, k (their final row)."""
         if k > self.capacity:
             self.reserve(k)
-        self.state[k] = state
-        self.q[k] = q
-        self.s[k] = s
-        self.k = k
+        self.state[k, runs] = state[runs]
+        self.q[k, runs] = q[runs]
+        self.s[k, runs] = s[runs]
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        """The completed part: ticks 0..k for states, 0..k-1 for per-step quantities."""
-        k = self.k
+    def arrays(self, b: int = 0) -> dict[str, np.ndarray]:
+        """Run b's completed part: ticks 0..end[b] for states, 0..end[b]-1 per step."""
+        k = int(self.end[b])
         out = {
             "t": np.arange(k + 1) * self.dt,
-            "s": self.s[: k + 1],
-            "state": self.state[: k + 1],
-            "q": self.q[: k + 1],
-            "u": self.u[:k],
-            "cmd": self.cmd[:k],
-            "lam": self.lam[:k],
-            "graph": self.graph[:k],
-            "age": self.age[:k],
+            "s": self.s[: k + 1, b],
+            "state": self.state[: k + 1, b],
+            "q": self.q[: k + 1, b],
+            "u": self.u[:k, b],
+            "cmd": self.cmd[:k, b],
+            "lam": self.lam[:k, b],
+            "graph": self.graph[:k, b],
+            "age": self.age[:k, b],
         }
-        out.update({f"extra_{key}": v[:k] for key, v in self.extras.items()})
+        out.update({f"extra_{key}": v[:k, b] for key, v in self.extras.items()})
         return out
 
 

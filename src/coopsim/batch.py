@@ -1,0 +1,177 @@
+"""B variants of one scenario as one batch: what they must share, and the loop's parts
+with a leading batch axis (a single run is a batch of one, through the same code).
+
+Within a batch the runs may differ in anything a sweep varies that stays an array: gains
+(gamma, beta, mu, alpha), delays, jitter, loss and seeds, initial poses and formation,
+graph weights and switching schedules, the reference's parameters, durations, governor
+margins, robot limits seen by the governor and the filter, time scales. They must share
+what fixes the arrays' shapes and the code path (:func:`group_key`): the mode, the agent
+model, m and n, the problem, the control step and hold, the virtual agent's presence, the
+graph's links (structure), whether the governor and the safety filter are on, and the
+reference table's length. :func:`groups` splits a list of runs by that key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from coopsim.build import (
+    Built,
+    clock_of,
+    controller_of,
+    governor_on,
+    network_of,
+    safety_of,
+    safety_on,
+)
+from coopsim.constants import MODES
+from coopsim.errors import ConfigError
+from coopsim.sim.comms import Network
+from coopsim.sim.governor import Clock
+from coopsim.sim.loop import Loop
+from coopsim.sim.plants import (
+    ChainedAgents,
+    Plant,
+    SingleRunPlant,
+    UnicycleAgents,
+    kinematic_chained,
+    kinematic_unicycle,
+)
+
+
+def group_key(built: Built, mode: str) -> tuple:
+    """What the runs of one batch must share (module docstring)."""
+    scn = built.scenario
+    src, dst = built.topology.links()
+    table = built.reference_table
+    return (
+        mode,
+        scn.agents.model,
+        built.m,
+        built.n,
+        scn.problem,
+        built.dt,
+        scn.control_hold,
+        built.virtual is not None,
+        type(built.topology).__name__,
+        src.tobytes(),
+        dst.tobytes(),
+        len(built.graphs),
+        governor_on(scn, mode),
+        safety_on(scn, mode),
+        None if table is None else table.t.shape[0],
+        None if built.mu is None else built.mu.shape,
+    )
+
+
+def groups(builts: list[Built], mode: str, *, size: int | None = None) -> list[list[int]]:
+    """Indices of ``builts`` grouped into batches that share :func:`group_key`, each at
+    most ``size`` runs (chunks bound memory), in the order the runs first appear."""
+    if size is not None and size < 1:
+        raise ConfigError("--batch", "must be an integer >= 1", value=size)
+    by_key: dict[tuple, list[int]] = {}
+    for i, b in enumerate(builts):
+        by_key.setdefault(group_key(b, mode), []).append(i)
+    out = []
+    for members in by_key.values():
+        step = size or len(members)
+        out.extend(members[i : i + step] for i in range(0, len(members), step))
+    return out
+
+
+@dataclass
+class Parts:
+    """The loop's participants for B runs (leading axis B on every array)."""
+
+    plant: Plant
+    agents: object
+    controller: object
+    network: Network
+    clock: Clock | None
+    safety: list | None
+    duration: np.ndarray  # (B,) s of controller time
+    bound: np.ndarray  # (B,) output.divergence_bound
+    dt: float
+
+    def loop(self) -> Loop:
+        return Loop(
+            self.plant,
+            self.agents,
+            self.controller,
+            self.network,
+            duration=self.duration,
+            dt=self.dt,
+            bound=self.bound,
+            clock=self.clock,
+            safety=self.safety,
+        )
+
+
+def parts_of(
+    builts: list[Built], mode: str, *, seeds: list[int] | None = None, controller=None
+) -> Parts:
+    """The loop's parts for the runs ``builts`` (one batch: they share :func:`group_key`).
+    Each run's random streams (comms loss and jitter, pose noise) are children of its seed
+    (default: its scenario's ``seed``), as in a run of its own. ``controller`` replaces the
+    scenario's law (batches of one only)."""
+    if mode not in MODES:
+        raise ConfigError("--mode", f"must be one of {', '.join(MODES)}", value=mode)
+    keys = {group_key(b, mode) for b in builts}
+    if len(keys) != 1:
+        raise ConfigError(
+            "batch",
+            "these runs cannot share one batch: they differ in the number of robots, the "
+            "chained order, the problem, the control step, the graph's links or another "
+            "shape-setting key",
+            hint="coopsim.batch.groups splits runs into batches that can",
+        )
+    first = builts[0]
+    B = len(builts)
+    seeds = [b.scenario.seed for b in builts] if seeds is None else list(seeds)
+    streams = [np.random.SeedSequence(s).spawn(2) for s in seeds]
+    comms_rngs = [np.random.default_rng(c) for c, _ in streams]
+    plant_rngs = [np.random.default_rng(p) for _, p in streams]
+    plant, agents = _plant(builts, mode, plant_rngs)
+    if controller is not None:
+        if B != 1:
+            raise ConfigError("controller", "a user's controller drives batches of one run")
+        ctl = controller
+    else:
+        ctl = controller_of(builts)
+    return Parts(
+        plant=plant,
+        agents=agents,
+        controller=ctl,
+        network=network_of(builts, comms_rngs),
+        clock=clock_of(builts, mode),
+        safety=None if safety_of(first, mode) is None else [safety_of(b, mode) for b in builts],
+        duration=np.array([b.scenario.duration for b in builts]),
+        bound=np.array([b.scenario.output.divergence_bound for b in builts]),
+        dt=first.dt,
+    )
+
+
+def _plant(builts: list[Built], mode: str, rngs) -> tuple[Plant, object]:
+    first = builts[0]
+    initial = np.stack([b.initial for b in builts])
+    if first.scenario.agents.model == "chained":
+        if mode == "dynamic":
+            raise ConfigError(
+                "agents.model",
+                "dynamic mode needs wheeled robots (unicycle agents)",
+                value="chained",
+                hint="run chained-form scenarios with --mode kinematic",
+            )
+        return kinematic_chained(initial, first.dt), ChainedAgents()
+    agents = UnicycleAgents(np.stack([b.offsets for b in builts]))
+    if mode == "kinematic":
+        return kinematic_unicycle(initial, first.dt), agents
+    if len(builts) == 1:
+        from coopsim.physics.from_scenario import dynamic_plant
+
+        return SingleRunPlant(dynamic_plant(first, rngs[0])), agents
+    from coopsim.physics.batch import BatchDynamicPlant
+
+    return BatchDynamicPlant(builts, rngs), agents

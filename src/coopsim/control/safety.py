@@ -1,0 +1,561 @@
+"""The collision-avoidance safety filter: control barrier functions on one point per robot,
+solved as a quadratic program (QP) each control tick.
+
+In the style of the Robotarium's unicycle barrier certificates (Wang, Ames, Egerstedt,
+"Safety barrier certificates for collisions-free multirobot systems", IEEE T-RO 2017;
+``rps/utilities/barrier_certificates.py``):
+
+- Safety point. Robot i's point p_i = (x_i, y_i) + l (cos th_i, sin th_i) sits at signed
+  distance l along its heading from the axle midpoint (l < 0: behind the axle; by default
+  the centre of the robot's covering circle, :mod:`coopsim.physics.footprint`). It moves as
+  a single integrator, p_i' = u_i = R(th_i) [v1_i, l v2_i], an invertible map of the
+  unicycle input (v1, v2) for l != 0. In code p and u are complex numbers:
+  p = x + i y + l e^{i th}, u = e^{i th} (v1 + i l v2).
+- Pairs. h_ij = |p_i - p_j|^2 - D^2 >= 0 is kept by dh_ij/dt = 2 (p_i - p_j).(u_i - u_j)
+  >= -alpha(h_ij), alpha(h) = k h ("linear") or k h^3 / D^4 ("cubic": the Robotarium's
+  choice, scaled so that it meets the linear one at h = D^2 and k stays in 1/s).
+  One joint row per pair in the stacked QP, not a half share per robot: a robot at its
+  wheel limit can leave the avoiding to the other, and the QP stays feasible wherever the
+  pair can still separate; the half split (Wang et al.'s decentralised form) is only
+  needed when each robot solves its own QP, and this filter is centralised.
+- Wheels. The wheel rates w_L,R = (v1 scale -/+ v2 half_track) / r satisfy |w| <= w_max:
+  two two-sided rows per robot, linear in u_i.
+- Walls (optional arena [x_min, x_max, y_min, y_max]). h = x_max - D/2 - p_x and the
+  like: p stays D/2 inside each wall (the covering circle stays inside), with
+  dh/dt >= -alpha(h) (cubic: k h^3 / D^2). They are box bounds on u_i.
+- The QP. Minimise |u - u_law|^2 over the stacked u (2 per robot), subject to those rows;
+  return (v1, v2) = (Re, Im / l) of e^{-i th} u.
+
+Per tick, :meth:`SafetyFilter.filter` finds the pairs within the neighbourhood radius
+(all pairs, vectorised, up to 32 robots; ``scipy.spatial.cKDTree.query_pairs`` above),
+evaluates every constraint at the law's command with numpy and, when all hold, returns
+the command unchanged, bit for bit (the fast path: no QP). Otherwise:
+
+- Rows. A pair gets a row if it is within the neighbourhood and the wheel rows do not
+  already imply it (|dh/dt| <= 4 |p_i - p_j| u_max for any command within the wheel
+  limits, so a pair with alpha(h) above that is safe whatever the robots do: with the
+  defaults, pairs beyond ~2.4 D).
+- Lazy rows. The QP is first solved with only the pair rows the law violates; the rows
+  that solution violates are added and it is solved again, until none is (2-3 rounds in
+  a jam). That is the full QP's optimum (the optimum of a relaxation that satisfies every
+  row), reached through QPs whose few rows couple few robots.
+- Components. Only robots linked by rows are coupled, and the cost is separable: each
+  round solves only the connected components (over its rows) that hold a violated
+  constraint or a new row; every other robot keeps the law's command (its exact optimum)
+  or its last solution.
+- Batches. Those components are solved in QPs of about QP_BATCH_ROBOTS robots (whole
+  components each): an active-set solver's cost grows faster than linearly with the
+  rows, so one block-diagonal QP of many small components costs more than its blocks
+  solved apart. The loops run over rounds and batches, never over robots or pairs.
+
+Solver: DAQP (dual active-set; Arnstrom, Bemporad, Axehill 2022), chosen with
+``benchmarks/bench_qp.py`` on this filter's own QPs at 5, 50 and 200 robots against OSQP,
+Clarabel, quadprog and ProxQP (dense and sparse), warm-started where they can be. On the
+QPs of a component or a batch (up to tens of variables) it is the fastest by far: ~8 us
+for the 5-robot swap, where quadprog takes ~13 us, Clarabel ~90 us, ProxQP ~140 us and
+OSQP ~360 us (setup dominates them all); it is exact to machine precision (an active-set
+method; the ADMM and interior-point solutions differ from it by up to 1e-3 at their
+tolerances) and reports infeasibility reliably. It is solved cold: its primal warm start
+(``primal_start``) did not pay. Handed one stacked QP of a 200-robot jam (400 variables,
+~1100 rows) it is slower than the sparse OSQP and Clarabel (~30-60 ms against ~5-10 ms);
+the lazy rows and components above are what keep the filter's own QPs small (the same
+jam: ~7 ms per tick for the whole filter).
+
+Infeasible or failed QP: every solution is also checked against its rows here; when a
+batch fails, its components are solved one by one, and the robots of a component that
+has no solution are stopped, (v1, v2) = (0, 0), and counted in the statistics. (A
+component's QP is a relaxation of the full one, so no solution there means none at all.)
+A stopped robot is within its wheel limits and closes no gap by itself; in the next
+rounds it stays fixed at rest and its neighbours' rows with it are enforced, so they
+brake or steer around it rather than stop. Only the robots involved stop, not the fleet:
+one overlap does not freeze everybody. A barrier filter can also deadlock without
+failing: two robots head-on, or a symmetric swap, come to rest D apart (safe, not live;
+breaking the symmetry is the law's business).
+
+Units: lengths given to the constructor (distance, projection, neighbourhood,
+wheel_radius, half_track) are metres, as in the scenario's ``safety`` block and the robot's
+parameters, and are divided by ``scale`` (metres per scenario unit, ``physics.scale``)
+here; ``arena``, the poses and v1 are scenario units, headings rad, v2 rad/s. Statistics
+report distances in metres.
+
+Imports: numpy and scipy, and the QP library (daqp); no mujoco.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import daqp
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from coopsim.errors import ConfigError
+
+DENSE_PAIRS_UP_TO = 32  # robots; above, the neighbourhood pairs come from a k-d tree
+FEASIBILITY_TOL = 1e-7  # relative tolerance of the check of a QP solution
+WHEEL_TOL = 1e-9  # relative: a law at the wheel limit up to rounding is not filtered
+QP_BATCH_ROBOTS = 16  # binding components are solved in QPs of about this many robots
+MAX_ROUNDS = 20  # lazy-row rounds before one with every row (the full QP)
+_INF = 1e30  # DAQP's infinity
+CLASS_K = ("linear", "cubic")
+
+
+@dataclass(frozen=True)
+class SafetyQP:
+    """The QP of one tick: minimise |x - target|^2 subject to lower <= A x <= upper and
+    lb <= x <= ub (x = (u_x, u_y) of each robot in ``robots``, stacked; scenario units/s).
+    ``A`` is dense (rows, 2 len(robots)); ``pairs`` is the number of pair rows (the first
+    rows of A; the wheel rows follow, two per robot: left, right)."""
+
+    robots: np.ndarray
+    target: np.ndarray
+    A: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+    pairs: int
+
+
+class SafetyFilter:
+    """Barrier-certificate filter of the unicycle commands of ``m`` robots (module docstring).
+
+    distance            m       D between two robots' safety points (footprint default)
+    projection          m       l, the safety point's signed offset along the heading
+    gain                1/s     k of dh/dt >= -alpha(h)
+    neighbourhood       m       pairs farther apart get no constraint (None: 4 distance)
+    wheel_radius        m       r;  half_track  m  half the wheel track
+    scale               m/unit  metres per scenario unit (physics.scale)
+    wheel_speed_limit   rad/s   w_max
+    arena               units   [x_min, x_max, y_min, y_max] walls, or None
+    class_k             "linear" or "cubic" alpha
+
+    The attributes ``distance``, ``projection`` and ``neighbourhood`` hold D, l and the
+    radius converted to scenario units; ``arena`` is in scenario units as given.
+    """
+
+    def __init__(
+        self,
+        m: int,
+        *,
+        distance: float,
+        projection: float,
+        gain: float,
+        neighbourhood: float | None = None,
+        wheel_radius: float,
+        half_track: float,
+        scale: float,
+        wheel_speed_limit: float,
+        arena: list[float] | tuple[float, ...] | np.ndarray | None = None,
+        class_k: str = "linear",
+    ):
+        if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 1:
+            raise ConfigError("agents.m", "the number of robots must be an integer >= 1", value=m)
+        _positive("physics.scale", scale, "metres per scenario unit")
+        _positive("safety.distance", distance, "metres between two robots' safety points")
+        _positive("safety.gain", gain, "the barrier gain k in 1/s")
+        _positive("robot.wheel_radius", wheel_radius, "metres")
+        _positive("robot.track", half_track, "half the track in metres")
+        _positive("robot.wheel_speed_limit", wheel_speed_limit, "rad/s")
+        if not _finite(projection) or projection == 0.0:
+            raise ConfigError(
+                "safety.projection",
+                "the safety point's offset along the heading must be a non-zero number",
+                value=projection,
+                hint="at l = 0 the point cannot move sideways; the default is the "
+                "footprint centre (coopsim.physics.footprint)",
+            )
+        if class_k not in CLASS_K:
+            raise ConfigError("safety.class_k", f"must be one of {CLASS_K}", value=class_k)
+        if neighbourhood is None:
+            neighbourhood = 4.0 * float(distance)
+        _positive("safety.neighbourhood", neighbourhood, "metres")
+        if neighbourhood <= distance:
+            raise ConfigError(
+                "safety.neighbourhood",
+                f"must exceed safety.distance = {distance:g} m, or pairs get no constraint "
+                "before they touch",
+                value=neighbourhood,
+                hint="leave it null for 4 distance",
+            )
+        self.m = int(m)
+        self.scale = float(scale)
+        self.distance = float(distance) / self.scale  # D, units
+        self.projection = float(projection) / self.scale  # l, units
+        self.neighbourhood = float(neighbourhood) / self.scale
+        self.gain = float(gain)
+        self.cubic = class_k == "cubic"
+        self.arena = None if arena is None else _check_arena(arena, self.distance, self.scale)
+        # wheel rate times r = cmd @ _wheels (columns left, right), in m/s
+        self._wheels = np.array([[self.scale, self.scale], [-half_track, half_track]])
+        self._wheel_lim = float(wheel_speed_limit) * float(wheel_radius)  # m/s at the rim
+        self._wheel_check = self._wheel_lim * (1.0 + WHEEL_TOL)
+        # the fastest a safety point moves within the wheel limits (units/s): |u| is convex
+        # in (v1, v2), so its maximum over the wheel-limit diamond is at a corner
+        self._u_max = max(
+            self._wheel_lim / self.scale, abs(self.projection) * self._wheel_lim / half_track
+        )
+        self._b_over_l = float(half_track) / self.projection  # m per unit
+        self._w_of_cmd = np.array([1.0, 1j * self.projection])  # v1 + i l v2 = cmd @ this
+        if self.m <= DENSE_PAIRS_UP_TO:
+            self._dense = np.triu_indices(self.m, 1)
+        else:
+            self._dense = None
+        if self.arena is not None:
+            half = 0.5 * self.distance
+            a = self.arena
+            self._wall_hi = np.array([a[1] - half, a[3] - half])  # p < this
+            self._wall_lo = np.array([a[0] + half, a[2] + half])  # p > this
+        self._reset_stats()
+
+    # --- the per-tick path -----------------------------------------------------------
+
+    def filter(self, poses: np.ndarray, cmd: np.ndarray) -> np.ndarray:
+        """Safe commands (m, 2) (v1 units/s, v2 rad/s), a new array, for poses (m, 3)
+        (x, y units, theta rad) and the law's commands ``cmd`` (m, 2); ``cmd`` itself,
+        copied bit for bit, when it already satisfies every constraint."""
+        t0 = time.perf_counter()
+        poses, cmd = self._check(poses, cmd)
+        tick = self._evaluate(poses, cmd)
+        self._ticks += 1
+        if tick is None:  # the fast path
+            out = cmd.copy()
+        else:
+            out = self._solve_tick(cmd, tick)
+            change = float(np.sqrt(((out - cmd) ** 2).sum(axis=1)).max())
+            self._changed += 1
+            self._max_change = max(self._max_change, change)
+        self._filter_time += time.perf_counter() - t0
+        return out
+
+    def qp(self, poses: np.ndarray, cmd: np.ndarray) -> SafetyQP | None:
+        """The QP whose solution :meth:`filter` returns this tick, stacked over every robot
+        of a binding component with every pair row, or None on the fast path (for the
+        benchmark and tests; it records no statistics). The filter itself reaches the same
+        optimum through smaller QPs (:meth:`_solve_tick`)."""
+        poses, cmd = self._check(poses, cmd)
+        saved = self._min_h
+        tick = self._evaluate(poses, cmd)
+        self._min_h = saved
+        if tick is None:
+            return None
+        labels = self._components(tick.i, tick.j)
+        bad = tick.flagged.copy()
+        bad[tick.i[tick.violated]] = bad[tick.j[tick.violated]] = True
+        hit = np.zeros(self.m, dtype=bool)
+        hit[labels[bad]] = True
+        every = np.ones(tick.i.size, dtype=bool)
+        return self._build(tick, hit[labels], every, np.zeros(self.m, dtype=bool))
+
+    def _check(self, poses, cmd) -> tuple[np.ndarray, np.ndarray]:
+        poses = np.asarray(poses, dtype=float)
+        cmd = np.asarray(cmd, dtype=float)
+        if poses.shape != (self.m, 3) or cmd.shape != (self.m, 2):
+            raise ValueError(
+                f"SafetyFilter.filter: expected poses ({self.m}, 3) and cmd ({self.m}, 2); "
+                f"got {poses.shape} and {cmd.shape}"
+            )
+        return poses, cmd
+
+    def _evaluate(self, poses: np.ndarray, cmd: np.ndarray) -> _Tick | None:
+        """Every constraint at the law's command; None when all hold."""
+        e = np.exp(1j * poses[:, 2])
+        p = self.projection * e
+        p.real += poses[:, 0]
+        p.imag += poses[:, 1]
+        u = e * (cmd @ self._w_of_cmd)
+        if self._dense is not None:
+            i, j = self._dense
+        else:
+            xy = p.view(float).reshape(self.m, 2)
+            i, j = cKDTree(xy).query_pairs(self.neighbourhood, output_type="ndarray").T
+        dp = p[i] - p[j]
+        d2 = dp.real * dp.real + dp.imag * dp.imag
+        if d2.size:
+            self._min_h = min(self._min_h, float(d2.min()))
+        h = d2 - self.distance**2
+        # dh/dt + alpha(h) at the law's command, >= 0 where the pair constraint holds
+        slack = 2.0 * (dp.conj() * (u[i] - u[j])).real + self._alpha(h, self.distance**2)
+        bad_pair = slack < 0.0
+        if self._dense is not None:
+            bad_pair &= d2 <= self.neighbourhood**2
+        bad = np.abs(cmd @ self._wheels).max(axis=1) > self._wheel_check
+        if self.arena is not None:
+            pw = p.view(float).reshape(self.m, 2)
+            uw = u.view(float).reshape(self.m, 2)
+            hi = self._alpha(self._wall_hi - pw, self.distance)
+            lo = -self._alpha(pw - self._wall_lo, self.distance)
+            bad |= ((uw > hi) | (uw < lo)).any(axis=1)
+        else:
+            hi = lo = None
+        if not (bad_pair.any() or bad.any()):
+            return None
+        # The pairs that get a row: within the neighbourhood and not implied by the wheel
+        # rows. |dh/dt| <= 4 |dp| u_max for any u within the wheel limits, so where
+        # alpha(h) exceeds that (with 1 % to spare) the row holds whatever the robots do.
+        # (A law beyond its wheel limits may violate such a row: its robot is flagged.)
+        alpha = self._alpha(h, self.distance**2)
+        keep = alpha < (4.04 * self._u_max) * np.sqrt(d2)
+        if self._dense is not None:
+            keep &= d2 <= self.neighbourhood**2
+        i, j = i[keep], j[keep]
+        return _Tick(e, u, i, j, dp[keep], alpha[keep], hi, lo, bad, bad_pair[keep])
+
+    def _components(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """A label per robot (m,), equal within each connected component of the graph with
+        edges (i, j): by boolean matrix squaring up to 32 robots (a few microseconds),
+        scipy's sparse graph search above."""
+        m = self.m
+        if self._dense is None:
+            graph = coo_matrix((np.ones(i.size), (i, j)), shape=(m, m))
+            return connected_components(graph, directed=False)[1]
+        reach = np.eye(m)
+        reach[i, j] = reach[j, i] = 1.0
+        for _ in range(max(1, math.ceil(math.log2(m)))):
+            reach = (reach @ reach > 0.0).astype(float)
+        return reach.argmax(axis=1)  # the lowest-numbered robot reachable
+
+    def _alpha(self, h: np.ndarray, h0: float) -> np.ndarray:
+        if self.cubic:
+            return (self.gain / (h0 * h0)) * h * h * h
+        return self.gain * h
+
+    def _build(
+        self, tick: _Tick, members: np.ndarray, rows: np.ndarray, stopped: np.ndarray
+    ) -> SafetyQP:
+        """The QP over the robots in the mask ``members`` (whole components) with the pair
+        rows in the mask ``rows`` that touch them; a pair's other robot is a member or one
+        of the ``stopped`` robots, whose u is fixed at 0."""
+        robots = np.flatnonzero(members)
+        na = robots.size
+        local = np.full(self.m, -1)
+        local[robots] = np.arange(na)
+        sel = rows & (members[tick.i] | members[tick.j])
+        a, b = local[tick.i[sel]], local[tick.j[sel]]
+        dp = tick.dp[sel]
+        npairs = a.size
+        A = np.zeros((npairs + 2 * na, 2 * na))
+        r = np.arange(npairs)
+        for end, sign in ((a, 2.0), (b, -2.0)):  # the two ends of every row, not a row loop
+            free = end >= 0
+            A[r[free], 2 * end[free]] = sign * dp.real[free]
+            A[r[free], 2 * end[free] + 1] = sign * dp.imag[free]
+        # wheel rows: r w_L,R = scale v1 -/+ half_track v2 with v1 + i l v2 = e^{-i th} u
+        e = tick.e[robots]
+        c, s = e.real, e.imag
+        bl = self._b_over_l
+        left, col = npairs + 2 * np.arange(na), 2 * np.arange(na)
+        A[left, col] = self.scale * c + bl * s
+        A[left, col + 1] = self.scale * s - bl * c
+        A[left + 1, col] = self.scale * c - bl * s
+        A[left + 1, col + 1] = self.scale * s + bl * c
+        lower = np.concatenate((-tick.alpha[sel], np.full(2 * na, -self._wheel_lim)))
+        upper = np.concatenate((np.full(npairs, _INF), np.full(2 * na, self._wheel_lim)))
+        if tick.hi is not None:
+            lb, ub = tick.lo[robots].ravel(), tick.hi[robots].ravel()
+        else:
+            lb, ub = np.full(2 * na, -_INF), np.full(2 * na, _INF)
+        target = tick.u[robots].view(float).copy()
+        return SafetyQP(robots, target, A, lower, upper, lb, ub, npairs)
+
+    def _solve_tick(self, cmd: np.ndarray, tick: _Tick) -> np.ndarray:
+        """The QP's solution by lazy rows: solve with the pair rows the law violates, add
+        the rows that solution violates, and again, until none is (2-3 rounds in a jam).
+        Each round's rows couple few robots, so its QP splits into small components that
+        are solved apart (:meth:`_solve_components`); only those a new row touches are
+        solved again. The end result is the full QP's optimum: the optimum of a relaxation
+        that satisfies every row. Stopped robots (no solution) are fixed at 0."""
+        i, j = tick.i, tick.j
+        u = tick.u.copy()
+        rows = tick.violated.copy()
+        stopped = np.zeros(self.m, dtype=bool)
+        solved = np.zeros(self.m, dtype=bool)
+        todo = tick.flagged.copy()
+        todo[i[rows]] = todo[j[rows]] = True
+        for round_ in range(MAX_ROUNDS + 1):
+            self._solve_components(tick, u, rows, stopped, solved, todo)
+            du = u[i] - u[j]
+            slack = 2.0 * (tick.dp.conj() * du).real + tick.alpha
+            tol = FEASIBILITY_TOL * (1.0 + 2.0 * np.abs(tick.dp) * np.abs(du) + tick.alpha)
+            new = (slack < -tol) & ~rows & ~(stopped[i] & stopped[j])
+            if not new.any():
+                break
+            if round_ == MAX_ROUNDS - 1:
+                new |= ~rows  # one last round with every row: the full QP
+            rows |= new
+            todo[:] = False
+            todo[i[new]] = todo[j[new]] = True
+        self._rounds = max(self._rounds, round_ + 1)
+        out = cmd.copy()
+        w = tick.e[solved].conj() * u[solved]
+        out[solved, 0] = w.real
+        out[solved, 1] = w.imag / self.projection
+        if stopped.any():
+            out[stopped] = 0.0
+            self._fallbacks += 1
+            self._stopped += int(stopped.sum())
+        return out
+
+    def _solve_components(self, tick, u, rows, stopped, solved, todo) -> None:
+        """Solve, in place in ``u``, the components (over ``rows`` between free robots)
+        that hold a ``todo`` robot: in batches of whole components of about
+        QP_BATCH_ROBOTS robots (a loop over batches, not robots: DAQP's cost grows faster
+        than linearly with the active rows, so one block-diagonal QP of many small
+        components costs more than its blocks solved apart). The robots of a component
+        without a solution are stopped."""
+        free = ~stopped
+        link = rows & free[tick.i] & free[tick.j]
+        labels = self._components(tick.i[link], tick.j[link])
+        hit = np.zeros(self.m, dtype=bool)
+        hit[labels[todo & free]] = True
+        act = np.flatnonzero(hit[labels] & free)
+        if act.size == 0:
+            return
+        comps, inverse, counts = np.unique(labels[act], return_inverse=True, return_counts=True)
+        batch_of_comp = (np.cumsum(counts) - 1) // QP_BATCH_ROBOTS
+        batch = np.full(self.m, -1)
+        batch[act] = batch_of_comp[inverse]
+        for b in np.unique(batch_of_comp):
+            members = batch == b
+            x = self._solve(self._build(tick, members, rows, stopped))
+            if x is not None:
+                u[members], solved[members] = x.view(complex), True
+                continue
+            labels_b = comps[batch_of_comp == b]
+            for label in labels_b:  # which component fails (rare: a loop over components)
+                part = (labels == label) & free
+                x = (
+                    None
+                    if labels_b.size == 1
+                    else self._solve(self._build(tick, part, rows, stopped))
+                )
+                if x is None:
+                    u[part], stopped[part], solved[part] = 0.0, True, False
+                else:
+                    u[part], solved[part] = x.view(complex), True
+
+    def _solve(self, qp: SafetyQP) -> np.ndarray | None:
+        """DAQP on ``qp`` (cold: its primal warm start cost more than it saved in
+        benchmarks/bench_qp.py); the solution, or None if it failed or violates a row."""
+        n = qp.target.size
+        t0 = time.perf_counter()
+        x, _, flag, _ = daqp.solve(
+            np.eye(n),
+            -qp.target,
+            qp.A,
+            np.concatenate((qp.ub, qp.upper)),
+            np.concatenate((qp.lb, qp.lower)),
+            np.zeros(n + qp.lower.size, dtype=np.int32),
+        )
+        self._solve_time += time.perf_counter() - t0
+        self._solves += 1
+        x = np.asarray(x, dtype=float)
+        if flag < 1 or not np.isfinite(x).all() or _violation(qp, x) > 0.0:
+            self._failures += 1
+            return None
+        return x
+
+    # --- statistics ------------------------------------------------------------------
+
+    def _reset_stats(self) -> None:
+        self._ticks = self._changed = self._solves = self._failures = 0
+        self._fallbacks = self._stopped = self._rounds = 0
+        self._max_change = 0.0
+        self._solve_time = self._filter_time = 0.0
+        self._min_h = math.inf  # smallest squared pair distance seen, units^2
+
+    def stats(self) -> dict:
+        """What the filter did over the run so far, as plain numbers (distances in m).
+
+        min_distance_m / min_margin_m: the smallest distance between two safety points
+        seen at a tick (pairs within the neighbourhood, or all pairs up to 32 robots), and
+        it minus D; None if no pair was ever that close. changed_fraction: ticks the
+        command was changed (a QP or a fallback) over ticks. max_change: the largest
+        |(dv1, dv2)| of one robot at one tick (units/s and rad/s in one norm).
+        qp_rounds_max: the most lazy-row rounds one tick needed (:meth:`_solve_tick`).
+        fallbacks: ticks some robots were stopped; stopped_robot_ticks: robots x ticks.
+        """
+        ticks = self._ticks
+        d = None if math.isinf(self._min_h) else math.sqrt(self._min_h) * self.scale
+        return {
+            "ticks": ticks,
+            "changed_ticks": self._changed,
+            "changed_fraction": self._changed / ticks if ticks else 0.0,
+            "max_change": self._max_change,
+            "qp_solves": self._solves,
+            "qp_failures": self._failures,
+            "qp_rounds_max": self._rounds,
+            "fallbacks": self._fallbacks,
+            "stopped_robot_ticks": self._stopped,
+            "solve_time_total_s": self._solve_time,
+            "solve_time_mean_s": self._solve_time / self._solves if self._solves else 0.0,
+            "filter_time_total_s": self._filter_time,
+            "distance_m": self.distance * self.scale,
+            "min_distance_m": d,
+            "min_margin_m": None if d is None else d - self.distance * self.scale,
+        }
+
+
+@dataclass(frozen=True)
+class _Tick:
+    """One tick's evaluated constraints (the slow path's input)."""
+
+    e: np.ndarray  # (m,) e^{i th}
+    u: np.ndarray  # (m,) the law's u, complex
+    i: np.ndarray  # (P,) the pairs that get a row (near, not implied by the wheel rows)
+    j: np.ndarray
+    dp: np.ndarray  # (P,) p_i - p_j
+    alpha: np.ndarray  # (P,) alpha(h) of the pair: the row is 2 dp.(u_i - u_j) >= -alpha
+    hi: np.ndarray | None  # (m, 2) wall bounds on u (None: no arena)
+    lo: np.ndarray | None
+    flagged: np.ndarray  # (m,) bool: the law breaks the robot's wheel or wall rows
+    violated: np.ndarray  # (P,) bool: the law breaks the pair row
+
+
+def _violation(qp: SafetyQP, x: np.ndarray) -> float:
+    """How far ``x`` is outside the rows and bounds, beyond a relative tolerance."""
+    ax = qp.A @ x
+    scale = 1.0 + np.abs(qp.A).sum(axis=1) * (1.0 + np.abs(x).max())
+    tol = FEASIBILITY_TOL * scale
+    over = np.maximum(qp.lower - ax, ax - qp.upper) - tol
+    tolx = FEASIBILITY_TOL * (1.0 + np.abs(x))
+    box = np.maximum(qp.lb - x, x - qp.ub) - tolx
+    return float(max(over.max(initial=-1.0), box.max(initial=-1.0), 0.0))
+
+
+def _finite(value) -> bool:
+    return (
+        not isinstance(value, bool)
+        and isinstance(value, int | float | np.integer | np.floating)
+        and math.isfinite(value)
+    )
+
+
+def _positive(field: str, value, what: str) -> None:
+    if not _finite(value) or value <= 0:
+        raise ConfigError(field, f"must be a positive number ({what})", value=value)
+
+
+def _check_arena(arena, distance: float, scale: float) -> np.ndarray:
+    values = list(arena) if isinstance(arena, list | tuple | np.ndarray) else None
+    if values is None or len(values) != 4 or not all(_finite(v) for v in values):
+        raise ConfigError(
+            "safety.arena", "must be 4 numbers [x_min, x_max, y_min, y_max]", value=arena
+        )
+    a = np.array(values, dtype=float)
+    if not (a[0] < a[1] and a[2] < a[3]):
+        raise ConfigError("safety.arena", "needs x_min < x_max and y_min < y_max", value=arena)
+    narrow = min(a[1] - a[0], a[3] - a[2])
+    if narrow <= distance:
+        raise ConfigError(
+            "safety.arena",
+            f"is {narrow:g} units across, not wider than safety.distance "
+            f"({distance:g} units = {distance * scale:g} m): no robot fits",
+            value=arena,
+            hint="the arena is in scenario units; safety.distance in metres",
+        )
+    return a

@@ -1,0 +1,260 @@
+"""The public Python API: one scenario's closed loop, driven tick by tick or to the end.
+
+    from coopsim import Simulation
+
+    sim = Simulation.from_yaml("scenarios/paper/fig04_fixed_graph.yaml", mode="dynamic")
+    sim.step()                  # one control tick of the scenario's own controller
+    sim.step(np.zeros((5, 2)))  # or of your command: (v1, v2) per robot
+    sim.state, sim.chained, sim.time, sim.messages   # what the loop sees now
+    sim.model, sim.data         # MuJoCo's MjModel / MjData (dynamic mode)
+    result = sim.run()          # on to the end; the numbers of summary.json
+    sim.save("out/")            # summary.json, trajectory.npz, plots (video=True: MP4)
+
+A controller of your own (``coopsim.control.base.Controller``: ``n_message``,
+``message``, ``virtual_message``, ``control``) replaces the built-in law with
+``controller=``; it is checked before the run (:func:`coopsim.control.base.check_controller`)
+and the summary makes no theorem claim for it. The command line (``coopsim run``,
+``compare``, ``sweep``) runs through this class. docs/API.md has complete examples.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from coopsim.batch import parts_of
+from coopsim.build import Built, build
+from coopsim.config import Scenario, load_scenario
+from coopsim.constants import MODES
+from coopsim.control.base import Controller, check_controller
+from coopsim.errors import ConfigError
+from coopsim.results import metric_series, summarize, write_outputs
+from coopsim.sim.loop import Outcome
+from coopsim.theory import enforce, report
+
+
+@dataclass(frozen=True)
+class Result:
+    """A finished (or stopped) run: the outcome, the theory report, summary.json's data,
+    the record's arrays and the metric series (name -> (K+1,) on arrays["t"])."""
+
+    built: Built
+    outcome: Outcome
+    theory: dict
+    summary: dict
+    arrays: dict
+    series: dict
+    wall_time: float  # s, the loop's wall time
+
+
+def user_theory(controller) -> dict:
+    """The theory report of a run with the user's controller: no theorem is claimed."""
+    name = f"{type(controller).__module__}.{type(controller).__qualname__}"
+    return {
+        "theorem": None,
+        "problem": None,
+        "assumptions": [],
+        "notes": [f"user controller {name}: the paper's theorems are not claimed for it"],
+        "controller": name,
+    }
+
+
+class Simulation:
+    """One scenario's closed loop (module docstring).
+
+    scenario    a validated :class:`coopsim.config.Scenario`
+    mode        "kinematic" (exact kinematics) or "dynamic" (MuJoCo robots)
+    controller  your own controller in place of the scenario's law, or None
+    check       enforce the theorem's assumptions (``checks.enforce``) for the built-in law
+    built       the scenario already built (coopsim.build.build), to skip building it again
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        mode: str = "kinematic",
+        controller: Controller | None = None,
+        check: bool = True,
+        built: Built | None = None,
+    ):
+        if mode not in MODES:
+            raise ConfigError("mode", f"must be one of {', '.join(MODES)}", value=mode)
+        self.scenario, self.mode = scenario, mode
+        self.built = build(scenario) if built is None else built
+        self._user = controller
+        if controller is None:
+            self.theory = report(self.built)
+            if check:
+                enforce(self.theory, scenario.checks.enforce)
+        else:
+            self.theory = user_theory(controller)
+        self.reset()
+
+    @classmethod
+    def from_yaml(
+        cls,
+        path,
+        *,
+        mode: str = "kinematic",
+        sets: list[str] | tuple[str, ...] = (),
+        controller: Controller | None = None,
+        check: bool = True,
+    ) -> Simulation:
+        """Load a scenario file with ``--set``-style overrides (``"comms.delay=0.2"``)."""
+        return cls(load_scenario(path, list(sets)), mode=mode, controller=controller, check=check)
+
+    # -- driving ------------------------------------------------------------------------
+
+    def reset(self, seed: int | None = None) -> None:
+        """Back to t = 0 with fresh plant, comms, controller and filter; the random streams
+        (comms loss and jitter, pose noise) are children of ``seed`` (default: the
+        scenario's ``seed``), so the same seed gives the same run, bit for bit."""
+        built = self.built
+        seed = built.scenario.seed if seed is None else int(seed)
+        if self._user is not None:
+            from coopsim.model.chained import poses_to_chained
+
+            q0 = built.initial if built.offsets is None else poses_to_chained(
+                built.initial, built.offsets
+            )
+            check_controller(self._user, q0, virtual=built.virtual is not None)
+        parts = parts_of([built], self.mode, seeds=[seed], controller=self._user)
+        self.plant, self.agents, self.controller = parts.plant, parts.agents, parts.controller
+        self._loop = parts.loop()
+        self._outcome: Outcome | None = None
+        self._wall = 0.0
+
+    def step(self, command: np.ndarray | None = None) -> None:
+        """One control tick: the scenario's controller, or ``command`` (m, 2) as the plant's
+        command ((v1, v2) per robot, (u1, u2) per chained agent). A run that leaves its
+        bounds (or whose plant fails its health check) ends there as diverged: ``done``
+        turns true and ``result()`` says why. After the end a step is an error."""
+        if self.done:
+            raise ConfigError(
+                "step", "the run is over (done); call reset() to start again", value=self.time
+            )
+        if command is not None:
+            command = np.asarray(command, dtype=float)
+            want = (self.built.m, 2)
+            if command.shape != want:
+                raise ConfigError(
+                    "command",
+                    f"has shape {command.shape}; expected {want}: one (v1, v2) per robot, "
+                    "or (u1, u2) per chained agent",
+                )
+            command = command[None]
+        t0 = time.perf_counter()
+        self._loop.step(command)
+        self._wall += time.perf_counter() - t0
+        if self._loop.done:
+            self._outcome = self._loop.outcomes()[0]
+
+    def run(self) -> Result:
+        """Tick to the end (the controller's clock at ``duration``) and return the result.
+        A divergence or Ctrl-C ends the run early; the result says which (``status``)."""
+        t0 = time.perf_counter()
+        self._outcome = self._loop.run()[0]
+        self._wall += time.perf_counter() - t0
+        return self.result()
+
+    # -- what the loop sees -------------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        """The run has ended: its controller's clock reached the duration, or it diverged
+        (``result().summary["status"]`` says which)."""
+        return self._loop.done
+
+    @property
+    def time(self) -> float:
+        """Physical time, s (tick count times control_step)."""
+        return self._loop.k * self._loop.dt
+
+    @property
+    def controller_time(self) -> float:
+        """The controller's clock, s (equal to ``time`` unless time-governed)."""
+        return float(self._loop.s[0])
+
+    @property
+    def state(self) -> np.ndarray:
+        """(m, 3) true poses (x, y in scenario units, unwrapped heading) or (m, n) chained
+        states."""
+        return self.plant.true_state()[0].copy()
+
+    @property
+    def chained(self) -> np.ndarray:
+        """(m, n) chained states of the true state, through (58)/(62) for robots."""
+        return self.agents.to_chained(self.plant.true_state())[0]
+
+    @property
+    def messages(self) -> np.ndarray | None:
+        """(m, n_message): the relative information r_j = sum_l b_jl (y_j - y_l) the comms
+        delivered at the last tick (delayed, lost, switched), or None before the first."""
+        last = self._loop.last
+        return None if last is None else last[0][0].copy()
+
+    @property
+    def model(self):
+        """MuJoCo's MjModel (dynamic mode; None in kinematic mode)."""
+        return getattr(self.plant, "model", None)
+
+    @property
+    def data(self):
+        """MuJoCo's MjData (dynamic mode; None in kinematic mode)."""
+        return getattr(self.plant, "data", None)
+
+    # -- results ------------------------------------------------------------------------
+
+    def result(self) -> Result:
+        """The numbers so far (a run stepped by hand and not yet done reads as
+        interrupted at ``time``)."""
+        out = self._outcome
+        if out is None:  # stepped by hand, not done: close the record where it stands
+            loop = self._loop
+            k, rec = loop.k, loop.record
+            rec.reserve(k)
+            truth = loop.plant.true_state()
+            rec.log_state(k, np.ones(1, dtype=bool), truth, loop.agents.to_chained(truth), loop.s)
+            rec.end[0] = k
+            out = loop.outcomes()[0]
+            out.status, out.cause = "interrupted", "stopped before the end (Simulation.step)"
+        arrays = out.arrays()
+        c = self.theory.get("c_predicted")
+        named = metric_series(self.built, arrays, None if c is None else np.array(c))
+        out.plant = self.plant.describe()
+        summary = summarize(
+            self.built,
+            out,
+            theory=self.theory,
+            mode=self.mode,
+            wall=self._wall,
+            arrays=arrays,
+            named=named,
+        )
+        if self._user is not None:
+            summary["controller"] = self.theory["controller"]
+        return Result(self.built, out, self.theory, summary, arrays, named, self._wall)
+
+    def save(self, out_dir, *, video: bool = False, plots: bool | None = None, **view) -> Path:
+        """Write the standard outputs into ``out_dir`` (as ``coopsim run --out``); with
+        ``video`` also video.mp4 (``view``: coopsim.render.render_video's options)."""
+        res = self.result()
+        out = Path(out_dir)
+        with_plots = self.scenario.output.plots if plots is None else plots
+        write_outputs(
+            out,
+            self.built,
+            summary=res.summary,
+            arrays=res.arrays,
+            named=res.series,
+            with_plots=with_plots,
+        )
+        if video:
+            from coopsim.render import render_video
+
+            render_video(out, **view)
+        return out

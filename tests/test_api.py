@@ -1,0 +1,151 @@
+"""The public Python API: coopsim.Simulation drives the same loop as the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import coopsim
+from coopsim import Simulation
+from coopsim.errors import ConfigError
+
+from conftest import SCENARIOS
+
+FIG04 = SCENARIOS / "paper" / "fig04_fixed_graph.yaml"
+CHAINED = SCENARIOS / "chained_n4_theorem1.yaml"
+
+
+def test_run_matches_the_runner_bit_for_bit():
+    from coopsim.config import load_scenario
+    from coopsim.runner import run_scenario
+
+    a = Simulation.from_yaml(FIG04, sets=["duration=5"]).run()
+    b = run_scenario(load_scenario(FIG04, ["duration=5"]))
+    for key in ("state", "q", "u", "cmd", "s"):
+        np.testing.assert_array_equal(a.arrays[key], b.arrays[key], err_msg=key)
+    assert a.summary["metrics"] == b.summary["metrics"]
+
+
+def test_step_by_step_equals_run_and_exposes_the_loop():
+    sim = Simulation.from_yaml(FIG04, sets=["duration=1"])
+    assert sim.time == 0.0 and sim.messages is None
+    sim.step()
+    assert sim.time == pytest.approx(0.01) and sim.controller_time == pytest.approx(0.01)
+    assert sim.messages.shape == (5, 2)  # (sum b (q1_j - q1_l), sum b (x2_j - x2_l))
+    assert sim.state.shape == (5, 3) and sim.chained.shape == (5, 3)
+    while not sim.done:
+        sim.step()
+    stepped = sim.result()
+    whole = Simulation.from_yaml(FIG04, sets=["duration=1"]).run()
+    np.testing.assert_array_equal(stepped.arrays["state"], whole.arrays["state"])
+    assert stepped.summary["status"] == "completed"
+    with pytest.raises(ConfigError, match="reset"):
+        sim.step()
+    sim.reset()
+    assert sim.time == 0.0 and not sim.done
+
+
+def test_reset_with_a_seed_reproduces_and_changes_the_random_streams():
+    sets = ["duration=2", "comms.loss={model: bernoulli, p: 0.3}"]
+    sim = Simulation.from_yaml(SCENARIOS / "paper" / "fig05_delay.yaml", sets=sets)
+    a = sim.run().arrays["state"]
+    sim.reset()
+    b = sim.run().arrays["state"]
+    sim.reset(seed=7)
+    c = sim.run().arrays["state"]
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).max() > 0
+
+
+def test_step_with_a_command_drives_the_plant():
+    sim = Simulation.from_yaml(FIG04, sets=["duration=1"])
+    x0 = sim.state
+    sim.step(np.tile([2.0, 0.0], (5, 1)))  # 2 units/s straight ahead for 0.01 s
+    moved = sim.state[:, :2] - x0[:, :2]
+    np.testing.assert_allclose(np.hypot(*moved.T), 0.02, rtol=1e-12)
+    with pytest.raises(ConfigError, match=r"command.*\(5, 2\)"):
+        sim.step(np.zeros((4, 2)))
+
+
+def test_save_writes_the_cli_outputs(tmp_path):
+    sim = Simulation.from_yaml(FIG04, sets=["duration=1"])
+    sim.run()
+    sim.save(tmp_path, plots=False)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["theory"]["theorem"] == "Theorem 1"
+    assert (tmp_path / "trajectory.npz").is_file()
+
+
+class Consensus:
+    """Plain consensus on (q1, q2): a user's law, not one of the paper's."""
+
+    n_message = 2
+
+    def message(self, t, q):
+        return q[:, :2].copy()
+
+    def virtual_message(self, t):
+        return None
+
+    def control(self, t, q, r):
+        return -r
+
+
+def test_user_controller_runs_and_claims_no_theorem():
+    res = Simulation.from_yaml(CHAINED, sets=["duration=30"], controller=Consensus()).run()
+    q = res.arrays["q"][-1]
+    assert np.ptp(q[:, 0]) < 1e-3 and np.ptp(q[:, 1]) < 1e-3
+    assert res.summary["theory"]["theorem"] is None
+    assert res.summary["controller"].endswith("Consensus")
+
+
+class WrongShape(Consensus):
+    def control(self, t, q, r):
+        return np.zeros((q.shape[0], 3))
+
+
+class NotFinite(Consensus):
+    def message(self, t, q):
+        return np.full((q.shape[0], 2), np.nan)
+
+
+class Missing:
+    n_message = 2
+
+    def message(self, t, q):
+        return q[:, :2]
+
+
+@pytest.mark.parametrize(
+    ("controller", "expected"),
+    [
+        (
+            WrongShape(),
+            r"controller\.control: returned an array of shape \(4, 3\); expected \(4, 2\)",
+        ),
+        (NotFinite(), r"controller\.message: returned non-finite values"),
+        (Missing(), r"controller\.virtual_message: is missing"),
+    ],
+)
+def test_user_controller_is_checked_before_the_run(controller, expected):
+    with pytest.raises(ConfigError, match=expected):
+        Simulation.from_yaml(CHAINED, controller=controller)
+
+
+def test_dynamic_mode_exposes_mujoco():
+    sim = Simulation.from_yaml(FIG04, mode="dynamic", sets=["duration=0.05"])
+    import mujoco
+
+    assert isinstance(sim.model, mujoco.MjModel) and isinstance(sim.data, mujoco.MjData)
+    sim.step()
+    assert sim.data.time == pytest.approx(0.01)
+    kin = Simulation.from_yaml(FIG04, sets=["duration=0.05"])
+    assert kin.model is None and kin.data is None
+
+
+def test_package_exports_resolve_lazily():
+    assert coopsim.Simulation is Simulation
+    with pytest.raises(AttributeError):
+        coopsim.nothing_here  # noqa: B018
