@@ -149,3 +149,16 @@ def test_package_exports_resolve_lazily():
     assert coopsim.Simulation is Simulation
     with pytest.raises(AttributeError):
         coopsim.nothing_here  # noqa: B018
+
+
+def test_inbox_holds_each_links_delayed_message():
+    sim = Simulation.from_yaml(SCENARIOS / "paper" / "fig05_delay.yaml", sets=["duration=1"])
+    assert sim.inbox is None
+    for _ in range(20):
+        sim.step()
+    box = sim.inbox
+    assert (box["age"] == 10).all()  # comms.delay 0.1 s = 10 ticks
+    # r_j = sum over j's in-links of w (own - sender): what the controller got
+    r = np.zeros((5, 2))
+    np.add.at(r, box["dst"], box["weight"][:, None] * (box["own"] - box["sender"]))
+    np.testing.assert_allclose(r, sim.messages, rtol=0, atol=1e-12)

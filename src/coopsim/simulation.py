@@ -198,6 +198,19 @@ class Simulation:
         return None if last is None else last[0][0].copy()
 
     @property
+    def inbox(self) -> dict[str, np.ndarray] | None:
+        """Per link (sender -> receiver) what it held after the last tick's exchange:
+        ``src``, ``dst`` (L,) node indices (virtual agent 0 first when present, then the
+        agents), ``weight`` (L,) in the active graph (0: not in it), ``sender`` (L,
+        n_message) the sender's message, ``own`` (L, n_message) the receiver's at the same
+        stamp, ``age`` (L,) in ticks; None before the first tick
+        (coopsim.sim.comms.Network.inbox)."""
+        if self._loop.last is None:
+            return None
+        box = self._loop.network.inbox(self._loop.k - 1)
+        return {k: (v if k in ("src", "dst") else v[0]) for k, v in box.items()}
+
+    @property
     def model(self):
         """MuJoCo's MjModel (dynamic mode; None in kinematic mode)."""
         return getattr(self.plant, "model", None)

@@ -146,10 +146,28 @@ class Network:
             self._held = (y[:, self._dst].copy(), y[:, self._src].copy())  # (B, L, c)
         self.history[k % self.hlen] = y
 
+    def inbox(self, k: int) -> dict[str, np.ndarray]:
+        """What each link holds after tick k's exchange, per run: ``src``, ``dst`` (L,)
+        node indices (the virtual agent is node 0 when present), ``weight`` (B, L) of the
+        graph active at tick k (0: not in it), ``sender`` (B, L, c) the sender's message
+        and ``own`` (B, L, c) the receiver's value at the same stamp, ``age`` (B, L) ticks
+        since that message was sent. The relative information r is the weighted sum of
+        own - sender over each agent's in-links."""
+        own, other = self._held
+        return {
+            "src": self._src,
+            "dst": self._dst,
+            "weight": self._w,
+            "sender": other.copy(),
+            "own": own.copy(),
+            "age": k - self._stamp,
+        }
+
     def exchange(self, k: int, y: np.ndarray, positions=None):
         """(r (B, m, c), graph index (B,), ages (B, m)) at tick k (class docstring)."""
         self._push(k, y)
         w, graph = self.links.at(k, positions)
+        self._w = w
         self._receive(k)
         own, other = self._held
         n_links = self._src.size
