@@ -121,6 +121,14 @@ class Network:
             ]
         )  # (B, L) ticks
         self._random = [b for b, c in enumerate(channels) if c.jitter or c.loss != "none"]
+        # Runs without jitter or loss hold, on each link, the message sent exactly its
+        # delay ago (the initial one before that): read straight from the history. The
+        # others go through the ring of messages due to arrive.
+        fixed = np.ones(self.B, dtype=bool)
+        fixed[self._random] = False
+        self._fixed_rows = np.flatnonzero(fixed)
+        self._all_fixed = bool(fixed.all())
+        self._fixed_base = self._base[self._fixed_rows]  # (Bf, L)
         self.hlen = max(c.max_delay for c in channels) + 1
         self._ring = self.hlen
         self._stamp = np.zeros((self.B, n_links), dtype=np.int64)  # newest stamp held
@@ -180,29 +188,47 @@ class Network:
 
     def _receive(self, k: int) -> None:
         """Send tick k's messages into the channel; take in those arriving at tick k."""
-        delay = self._base
-        sent = None  # all links of all runs
+        if self._fixed_rows.size:
+            self._receive_fixed(k)
         if self._random:
-            delay = delay.copy()
-            sent = np.ones(delay.shape, dtype=bool)
-            n = self._src.size
-            for b in self._random:  # each run from its own stream, as alone
-                ch, rng = self.channels[b], self.rngs[b]
-                if ch.jitter:
-                    delay[b] += rng.integers(0, ch.jitter + 1, size=n)
-                if ch.loss == "bernoulli":
-                    sent[b] = ~(rng.random(n) < ch.p)
-                elif ch.loss == "gilbert_elliott":
-                    u = rng.random(n)
-                    self._bad[b] = np.where(self._bad[b], u >= ch.p_bg, u < ch.p_gb)
-                    loss = np.where(self._bad[b], ch.loss_bad, ch.loss_good)
-                    sent[b] = ~(rng.random(n) < loss)
-        slot = (k + delay) % self._ring
-        if sent is None:
-            self._due[slot, self._rows, np.arange(self._src.size)] = k
+            self._receive_random(k)
+
+    def _receive_fixed(self, k: int) -> None:
+        """Runs with fixed delays: each link holds the message sent ``delay`` ticks ago."""
+        rows = self._fixed_rows
+        stamp = np.maximum(k - self._fixed_base, 0)  # (Bf, L)
+        slot = stamp % self.hlen
+        own, other = self._held
+        r = rows[:, None]
+        if self._all_fixed:
+            own[:] = self.history[slot, r, self._dst]
+            other[:] = self.history[slot, r, self._src]
+            self._stamp[:] = stamp
         else:
-            bi, li = np.nonzero(sent)
-            self._due[slot[bi, li], bi, li] = k  # k is newer than anything due there
+            own[rows] = self.history[slot, r, self._dst]
+            other[rows] = self.history[slot, r, self._src]
+            self._stamp[rows] = stamp
+
+    def _receive_random(self, k: int) -> None:
+        """Runs with jitter or loss: the ring of messages due to arrive (class docstring)."""
+        delay = self._base.copy()
+        sent = np.ones(delay.shape, dtype=bool)
+        n = self._src.size
+        for b in self._random:  # each run from its own stream, as alone
+            ch, rng = self.channels[b], self.rngs[b]
+            if ch.jitter:
+                delay[b] += rng.integers(0, ch.jitter + 1, size=n)
+            if ch.loss == "bernoulli":
+                sent[b] = ~(rng.random(n) < ch.p)
+            elif ch.loss == "gilbert_elliott":
+                u = rng.random(n)
+                self._bad[b] = np.where(self._bad[b], u >= ch.p_bg, u < ch.p_gb)
+                loss = np.where(self._bad[b], ch.loss_bad, ch.loss_good)
+                sent[b] = ~(rng.random(n) < loss)
+        slot = (k + delay) % self._ring
+        sent[self._fixed_rows] = False  # those runs read the history directly
+        bi, li = np.nonzero(sent)
+        self._due[slot[bi, li], bi, li] = k  # k is newer than anything due there
         arrived = self._due[k % self._ring]  # (B, L)
         bi, li = np.nonzero(arrived > self._stamp)
         if bi.size:

@@ -309,10 +309,10 @@ class Loop:
 
     def interrupt(self, cause: str = "interrupted by the user (SIGINT)") -> None:
         """End the active runs at their last fully logged tick (Ctrl-C, SIGTERM)."""
-        rec, k = self.record, self.k
+        rec = self.record
+        last = rec.rows - 1  # the last state row written for every run
         for b in np.flatnonzero(~self.ended):
-            logged = k < len(rec.state) and np.isfinite(rec.state[k, b]).all()
-            rec.end[b] = k if logged else max(k - 1, 0)
+            rec.end[b] = last
             self.causes[int(b)] = (rec.end[b] * self.dt, cause, None)
         self.status[~self.ended] = "interrupted"
         self.ended[:] = True
@@ -333,9 +333,7 @@ class Loop:
                 stats["clock"] = self.clock.stats(b)
             if self.safety is not None:
                 stats["safety"] = self.safety[b].stats()
-            s_end = float(self.record.s[end, b])
-            if not np.isfinite(s_end):
-                s_end = float(self.s[b])
+            s_end = float(self.record.s[end, b]) if self.ended[b] else float(self.s[b])
             out.append(Outcome(status, self.record, t_end, cause, robot, None, s_end, stats, b))
         return out
 

@@ -22,6 +22,7 @@ class Record:
         self.dt = dt
         self.B = B
         self.end = np.zeros(B, dtype=np.int64)  # completed steps of each run
+        self.rows = 1  # state rows written (row 0, the initial state, by the loop)
         self.capacity = 0
         self.state = np.zeros((0, B, m, d))
         self.q = np.zeros((0, B, m, n))
@@ -38,20 +39,20 @@ class Record:
         """Room for ``steps`` ticks (``steps`` + 1 states); existing rows are kept."""
         if steps <= self.capacity:
             return
-        self.state = _grow(self.state, steps + 1, np.nan)
-        self.q = _grow(self.q, steps + 1, np.nan)
-        self.s = _grow(self.s, steps + 1, np.nan)
-        self.u = _grow(self.u, steps, np.nan)
-        self.cmd = _grow(self.cmd, steps, np.nan)
-        self.lam = _grow(self.lam, steps, np.nan)
-        self.graph = _grow(self.graph, steps, 0)
-        self.age = _grow(self.age, steps, 0)
-        self.extras = {k: _grow(v, steps, 0) for k, v in self.extras.items()}
+        self.state = _grow(self.state, steps + 1)
+        self.q = _grow(self.q, steps + 1)
+        self.s = _grow(self.s, steps + 1)
+        self.u = _grow(self.u, steps)
+        self.cmd = _grow(self.cmd, steps)
+        self.lam = _grow(self.lam, steps)
+        self.graph = _grow(self.graph, steps)
+        self.age = _grow(self.age, steps)
+        self.extras = {k: _grow(v, steps) for k, v in self.extras.items()}
         self.capacity = steps
 
     def log_step(self, k, state, q, s, u, cmd, lam, graph, age) -> None:
         """Tick k of every run (the loop logs frozen runs too; their rows past ``end`` are
-        not part of their arrays)."""
+        not part of their arrays). ``rows`` counts the state rows written so far."""
         if k >= self.capacity:
             self.reserve(max(2 * self.capacity, k + 1))
         self.state[k] = state
@@ -62,6 +63,7 @@ class Record:
         self.lam[k] = lam
         self.graph[k] = graph
         self.age[k] = age
+        self.rows = max(self.rows, k + 1)
 
     def log_extras(self, k: int, extras: dict[str, np.ndarray]) -> None:
         for key, value in extras.items():
@@ -76,6 +78,7 @@ class Record:
         """The state of ``runs`` (B,) bool after their last tick, k (their final row)."""
         if k > self.capacity:
             self.reserve(k)
+        self.rows = max(self.rows, k + 1)
         self.state[k, runs] = state[runs]
         self.q[k, runs] = q[runs]
         self.s[k, runs] = s[runs]
@@ -98,7 +101,9 @@ class Record:
         return out
 
 
-def _grow(arr: np.ndarray, rows: int, fill) -> np.ndarray:
-    out = np.full((rows, *arr.shape[1:]), fill, dtype=arr.dtype)
+def _grow(arr: np.ndarray, rows: int) -> np.ndarray:
+    """``arr`` with room for ``rows`` rows; the new rows are unwritten (np.empty: memory is
+    touched only when the loop writes a tick)."""
+    out = np.empty((rows, *arr.shape[1:]), dtype=arr.dtype)
     out[: len(arr)] = arr
     return out
