@@ -162,3 +162,47 @@ def test_inbox_holds_each_links_delayed_message():
     r = np.zeros((5, 2))
     np.add.at(r, box["dst"], box["weight"][:, None] * (box["own"] - box["sender"]))
     np.testing.assert_allclose(r, sim.messages, rtol=0, atol=1e-12)
+
+
+def test_a_batch_gives_each_run_what_it_gives_alone():
+    """Variants of fig05 in one batch (delays, gains, loss with its own seed, poses):
+    each run's arrays are those of the same run alone, bit for bit."""
+    from coopsim.config import load_scenario
+    from coopsim.runner import run_batch, run_scenario
+
+    f = SCENARIOS / "paper" / "fig05_delay.yaml"
+    sets = [
+        ["comms.delay=0.05"],
+        ["comms.delay=0.2", "controller.gamma=0.25"],
+        ["comms.loss={model: bernoulli, p: 0.2}", "seed=3"],
+        ["comms.jitter=0.03", "seed=4"],
+        ["agents.initial_poses=[[0,0,0],[5,0,1],[0,5,2],[-5,0,3],[0,-5,-1]]"],
+        ["output.divergence_bound=20"],  # diverges early: frozen while the others go on
+    ]
+    scns = [load_scenario(f, ["duration=3", "checks.enforce=false", *s]) for s in sets]
+    batch = run_batch(scns)
+    assert batch[-1].summary["status"] == "diverged"
+    for scn, res in zip(scns, batch, strict=True):
+        alone = run_scenario(scn)
+        assert res.summary["status"] == alone.summary["status"]
+        assert res.summary["t_end"] == alone.summary["t_end"]
+        for key in ("t", "s", "state", "q", "u", "cmd", "age", "graph"):
+            np.testing.assert_array_equal(res.arrays[key], alone.arrays[key], err_msg=key)
+
+
+def test_a_batch_splits_what_cannot_share_a_loop():
+    from coopsim.batch import groups
+    from coopsim.build import build
+    from coopsim.config import load_scenario
+
+    f = SCENARIOS / "paper" / "fig05_delay.yaml"
+    scns = [
+        load_scenario(f, ["duration=1"]),
+        load_scenario(f, ["duration=1", "controller.gamma=0.2"]),
+        load_scenario(f, ["duration=1", "control_step=0.005"]),  # another grid
+        load_scenario(f, ["duration=1", "graph={family: cycle}"]),  # other links
+    ]
+    assert groups([build(s) for s in scns], "kinematic") == [[0, 1], [2], [3]]
+    assert groups([build(s) for s in scns[:2]], "kinematic", size=1) == [[0], [1]]
+    with pytest.raises(ConfigError, match="--batch"):
+        groups([build(scns[0])], "kinematic", size=0)

@@ -4,14 +4,20 @@ the kinematic/dynamic pair of ``coopsim compare``; both through
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
-from coopsim.build import Built
+import numpy as np
+
+from coopsim.build import Built, build
 from coopsim.config import Scenario
+from coopsim.errors import CoopsimError
+from coopsim.results import metric_series, summarize
 from coopsim.sim.loop import Outcome
 from coopsim.simulation import Result, Simulation
+from coopsim.theory import enforce, report
 
-__all__ = ["Result", "banner", "run_compare", "run_scenario", "simulate_built"]
+__all__ = ["Result", "banner", "run_batch", "run_compare", "run_scenario", "simulate_built"]
 
 
 def simulate_built(built: Built, mode: str = "kinematic") -> tuple[Outcome, float]:
@@ -43,6 +49,59 @@ def run_scenario(
     if out_dir is not None:
         sim.save(out_dir, plots=plots_on)
     return res
+
+
+def run_batch(
+    scenarios: list[Scenario],
+    mode: str = "kinematic",
+    *,
+    batch: int | None = None,
+    check: bool = True,
+) -> list[Result | CoopsimError]:
+    """Run many variants of a scenario as batches (coopsim.batch: the runs that can share
+    one loop do, ``batch`` runs at most per loop); one Result per scenario, in order, or
+    the error that stopped it (bad input, a failed assumption). Nothing is written. Each
+    result is what ``run_scenario`` would give for that scenario alone (its arrays equal
+    to it, bit for bit, or within 1e-12 where a reduction order differs). A Ctrl-C ends
+    the batch in progress (its runs read as interrupted) and starts no other."""
+    from coopsim.batch import groups, parts_of
+
+    out: list[Result | CoopsimError | None] = [None] * len(scenarios)
+    builts: dict[int, tuple[Built, dict]] = {}
+    for i, scn in enumerate(scenarios):
+        try:
+            built = build(scn)
+            theory = report(built)
+            if check:
+                enforce(theory, scn.checks.enforce)
+            builts[i] = (built, theory)
+        except CoopsimError as exc:
+            out[i] = exc
+    order = sorted(builts)
+    for group in groups([builts[i][0] for i in order], mode, size=batch):
+        members = [order[g] for g in group]
+        try:
+            parts = parts_of([builts[i][0] for i in members], mode)
+        except CoopsimError as exc:
+            for i in members:
+                out[i] = exc
+            continue
+        t0 = time.perf_counter()
+        outcomes = parts.loop().run()
+        wall = (time.perf_counter() - t0) / len(members)
+        for b, (i, oc) in enumerate(zip(members, outcomes, strict=True)):
+            built, theory = builts[i]
+            arrays = oc.arrays()
+            c = theory.get("c_predicted")
+            named = metric_series(built, arrays, None if c is None else np.array(c))
+            oc.plant = parts.plant.describe(b)
+            summary = summarize(
+                built, oc, theory=theory, mode=mode, wall=wall, arrays=arrays, named=named
+            )
+            out[i] = Result(built, oc, theory, summary, arrays, named, wall)
+        if any(oc.status == "interrupted" for oc in outcomes):
+            break
+    return out
 
 
 def banner(built: Built, theory: dict, mode: str) -> str:

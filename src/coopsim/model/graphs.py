@@ -17,6 +17,7 @@ the virtual agent 0, code node j is robot j). :meth:`Digraph.from_edges` takes
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -250,9 +251,7 @@ class Digraph:
 
     def roots(self) -> np.ndarray:
         """Nodes from which every node is reachable along edge direction."""
-        return np.array(
-            [r for r in range(self.n_nodes) if self._reachable_from(r).all()], dtype=np.int64
-        )
+        return _roots(self)
 
     def has_spanning_tree(self) -> bool:
         """True if some node reaches every other node along edge direction (Assumption 1)."""
@@ -268,8 +267,7 @@ class Digraph:
     # ----------------------------------------------------------------- spectra
     def eigenvalues(self) -> np.ndarray:
         """Eigenvalues of L (complex), sorted by real part, then imaginary part."""
-        lam = np.linalg.eigvals(self.laplacian()).astype(complex)
-        return lam[np.lexsort((lam.imag, lam.real))]
+        return _eigenvalues(self)
 
     def lambda2(self) -> float:
         """Re(λ2(L)): the smallest real part among the nonzero eigenvalues (Lemma 1).
@@ -312,9 +310,7 @@ class Digraph:
                 "the graph has no spanning tree, so the left null vector of L is not unique",
                 hint="add edges so one agent reaches every other (Assumption 1)",
             )
-        _, _, vh = np.linalg.svd(self.laplacian().T)
-        w = vh[-1]
-        return w / w.sum()
+        return _left_null(self)
 
     def eigenvalues_distinct_real(self, tol: float = 1e-9) -> bool:
         """True if the eigenvalues of L are real and distinct (Assumption 4).
@@ -345,3 +341,34 @@ class Digraph:
         pairs = ", ".join(f"{s}->{d}" for s, d in self.edges.tolist())
         virt = ", virtual 0" if self.has_virtual else ""
         return f"Digraph(n={self.n_nodes}{virt}, edges=[{pairs}])"
+
+
+# Graph facts, memoised by the graph's value (Digraph hashes and compares by its weight
+# matrix): a sweep builds the same graph for every run, and a batch's theory reports ask
+# the same questions of it. Arrays come back read-only.
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+@functools.lru_cache(maxsize=1024)
+def _roots(g: Digraph) -> np.ndarray:
+    return _frozen(
+        np.array([r for r in range(g.n_nodes) if g._reachable_from(r).all()], dtype=np.int64)
+    )
+
+
+@functools.lru_cache(maxsize=1024)
+def _eigenvalues(g: Digraph) -> np.ndarray:
+    lam = np.linalg.eigvals(g.laplacian()).astype(complex)
+    return _frozen(lam[np.lexsort((lam.imag, lam.real))])
+
+
+@functools.lru_cache(maxsize=1024)
+def _left_null(g: Digraph) -> np.ndarray:
+    _, _, vh = np.linalg.svd(g.laplacian().T)
+    w = vh[-1]
+    return _frozen(w / w.sum())
+

@@ -23,6 +23,8 @@ n-3-j times β^{j+1}), so any eigenvalues are assignable whenever β != 0 (Remar
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.optimize import brentq
 from scipy.special import lambertw
@@ -182,6 +184,7 @@ def _crossing_residual(tau, gamma: float, lam: float):
     return tau * np.sqrt(a * a - gamma * gamma) - np.arccos(gamma / a)
 
 
+@functools.lru_cache(maxsize=4096)
 def tau_star(gamma: float, lam: float) -> float:
     """Minimal positive solution τ* of eq. (31) (and (35) per eigenvalue), in seconds.
 
@@ -192,7 +195,9 @@ def tau_star(gamma: float, lam: float) -> float:
     g(τ) = τ sqrt(λ²e^{2τγ} - γ²) - arccos(γ / (λe^{τγ})). g(0) < 0, and
     g(π/(2λ)) > 0 (Jordan's inequality), so τ* < π/(2λ) as the proof of Theorem 5 says.
     g' has the sign of λ²e^{2τγ}(1 + τγ) - 2γ², so the root is unique; a grid scan
-    guards the bracket anyway before brentq. Requires 0 < γ < λ.
+    guards the bracket anyway before brentq. Requires 0 < γ < λ. It is the delay bound
+    only under Assumption 4 (real eigenvalues); for any digraph see
+    :mod:`coopsim.model.margins`, which reduces to this for real λ.
     """
     gamma, lam = _check_rates(gamma, lam)
     hi = np.pi / (2.0 * lam)
@@ -226,6 +231,9 @@ def quasi_polynomial_rightmost_root(gamma: float, lam: float, tau: float) -> com
     With σ = s - γ, p = σ + λ e^{-τσ}, so τσ e^{τσ} = -λτ and τσ = W_k(-λτ). For this
     real scalar equation the principal branch W_0 gives the rightmost root
     (Shinozaki & Mori 2006), so s = γ + W_0(-λτ)/τ; for τ = 0, s = γ - λ.
+    Complex λ (digraphs outside Assumption 4): :func:`coopsim.model.margins.rightmost_root`,
+    which scans the branches, and :func:`coopsim.model.margins.continuous_margin`, the
+    first crossing that generalises τ* of (31).
     """
     gamma, lam, tau = _finite("gamma", gamma), _finite("lambda", lam), _finite("tau", tau)
     if tau < 0.0:
