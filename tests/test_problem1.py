@@ -159,3 +159,18 @@ def test_chained_n4_theorem1_limit():
         assert np.abs(q[:, 2:]).max() < 1e-5
         errs.append(np.abs(q[:, 1] - c[1]).max())
     assert 1.7 < errs[0] / errs[1] < 2.3
+
+
+def test_divergence_past_the_numerical_horizon_names_it(capsys, tmp_path):
+    """fig04 run for 160 s (horizon ~105 s): the banner warns before, and the divergence
+    the rounding causes near 130 s is attributed to the horizon, not the law."""
+    from coopsim.cli import main
+
+    from conftest import SCENARIOS
+
+    f = str(SCENARIOS / "paper" / "fig04_fixed_graph.yaml")
+    code = main(["run", f, "--duration", "160", "--no-plots", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert code == 3
+    assert "exceeds the sigma-process' numerical horizon" in out.splitlines()[0]
+    assert "past the sigma-process' numerical horizon" in out and "not an unstable law" in out

@@ -58,7 +58,7 @@ def summarize(
         "real_time_factor": float(outcome.t_end / wall) if wall > 0 else None,
     }
     if outcome.status != "completed":
-        out["cause"] = outcome.cause
+        out["cause"] = outcome.cause + horizon_note(theory, outcome)
         if outcome.robot is not None:
             out["robot"] = outcome.robot
     out.update(convergence(built, out["metrics"]))
@@ -82,6 +82,22 @@ def summarize(
     out["warnings"] = warnings(out)
     out["resolved_scenario"] = scenario_dict(scn)
     return out
+
+
+def horizon_note(theory: dict, outcome: Outcome) -> str:
+    """For a divergence past the sigma-process' numerical horizon (theory.sigma_horizon_s,
+    or the shorter one of the pose noise), the likely cause, said with the cause."""
+    if outcome.status != "diverged" or outcome.s_end is None:
+        return ""
+    horizons = [theory.get("sigma_horizon_s"), theory.get("sigma_horizon_noise_s")]
+    horizon = min((h for h in horizons if h is not None), default=None)
+    if horizon is None or outcome.s_end <= horizon:
+        return ""
+    return (
+        f"; past the sigma-process' numerical horizon ~{horizon:.0f} s of controller time "
+        "(x_k = q_k e^((k-2) gamma t) amplifies the rounding or noise of the measured pose): "
+        "that is the likely cause, not an unstable law"
+    )
 
 
 def goal_metrics(built: Built) -> list[str]:
