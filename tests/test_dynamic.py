@@ -210,3 +210,21 @@ def test_pose_noise_reaches_the_controller_not_the_record():
     np.testing.assert_allclose(res.arrays["state"][0], poses, atol=1e-9)  # the truth
     quiet = run_scenario(scenario("paper/fig04_fixed_graph.yaml", duration=0.5), mode="dynamic")
     assert not np.allclose(res.arrays["cmd"][0], quiet.arrays["cmd"][0])  # noisy measurement
+
+
+def test_dynamic_batch_gives_each_run_what_it_gives_alone():
+    """Three fig05 variants on MuJoCo in one batch (coopsim.physics.batch: one simulation
+    per run): poses, robot mass and pose noise differ; each equals its run alone."""
+    from coopsim.runner import run_batch
+
+    sets = [
+        dict(physics__pose_noise=0.01, seed=1),
+        dict(robot__mass=1.2),
+        dict(agents__initial_poses="[[-10,-5,0.3],[-5,6,0],[5,25,0.1],[15,20,-0.2],[25,-10,1]]"),
+    ]
+    scns = [scenario("paper/fig05_delay.yaml", duration=0.5, **s) for s in sets]
+    batch = run_batch(scns, "dynamic")
+    for scn, res in zip(scns, batch, strict=True):
+        alone = run_scenario(scn, mode="dynamic")
+        for key in ("state", "q", "cmd", "extra_wheel_torque", "extra_torque_saturated"):
+            np.testing.assert_array_equal(res.arrays[key], alone.arrays[key], err_msg=key)

@@ -259,7 +259,9 @@ class TorqueLaw:
     dt          s, the control step (the reference ramps over it)
     h           s, the physics step (``actearly``: the first physics step already uses
                 the reference at its end)
-    limit       rad/s, the wheel speed limit (the reference is clamped to it)
+    limit       rad/s, the wheel speed limit (the reference is clamped to it): a number,
+                or (m,) per robot (the robots of several runs in one law,
+                :mod:`coopsim.physics.batch`)
     w0          (m, 2) rad/s, the wheel rates at the start (the first ramp's origin)
 
     :meth:`reference` writes the actuators' activation and control for the next step.
@@ -272,7 +274,8 @@ class TorqueLaw:
         self.kd = np.asarray(kd, dtype=float)[:, None]  # (m, 1)
         self._inv_dt = 1.0 / dt
         self._h = h
-        self._limit = float(limit)
+        limit = np.asarray(limit, dtype=float)
+        self._limit = float(limit) if limit.ndim == 0 else limit.reshape(-1, 1)
         self.w_prev = np.array(w0, dtype=float)  # (m, 2): the end of the last ramp
         self.feedforward = np.zeros_like(self.w_prev)  # (m, 2) N m: tau_ff of the last step
         self._m0 = dyn.inertia[:, :, 0].copy()  # columns of M_w, (m, 2) each

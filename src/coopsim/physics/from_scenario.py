@@ -8,7 +8,7 @@ import numpy as np
 
 from coopsim.physics.plant import DynamicPlant
 from coopsim.physics.robot import RobotParams
-from coopsim.physics.world import build_world
+from coopsim.physics.world import World, build_world
 
 
 def robot_params(scenario) -> RobotParams:
@@ -18,21 +18,34 @@ def robot_params(scenario) -> RobotParams:
     return RobotParams.from_mapping(given)
 
 
-def dynamic_plant(built, rng: np.random.Generator) -> DynamicPlant:
-    """The robots of ``built`` on MuJoCo; ``rng`` draws the pose noise."""
+def scenario_world(built, *, draw_path: bool = True) -> World:
+    """The world of ``built``: its robots at the initial poses, the floor sized to the
+    poses and the desired path (drawn unless ``draw_path`` is False; see build_world)."""
     scn = built.scenario
     phys = scn.physics
     tab = built.reference_table
     path = tab.pose[:, :2] if tab is not None and tab.pose is not None else None
-    world = build_world(
+    return build_world(
         built.initial,
         robot_params(scn),
         scale=phys.scale,
         path=path,
         physics_step=phys.timestep,
         collide_robots=phys.collide_robots,
+        draw_path=draw_path,
     )
+
+
+def dynamic_plant(built, rng: np.random.Generator) -> DynamicPlant:
+    """The robots of ``built`` on MuJoCo; ``rng`` draws the pose noise."""
+    scn = built.scenario
+    phys = scn.physics
     noise = (phys.pose_noise, phys.heading_noise)
     return DynamicPlant(
-        world, built.dt, phys.timestep, pose_noise_std=noise, rng=rng, drive=scn.robot.drive
+        scenario_world(built),
+        built.dt,
+        phys.timestep,
+        pose_noise_std=noise,
+        rng=rng,
+        drive=scn.robot.drive,
     )

@@ -58,7 +58,7 @@ from coopsim.sim.plants import Plant
 TIPPED_UP_Z = 0.5  # chassis up-axis z-component below this: tipped over
 FLY_HEIGHT = 0.5  # m above the axle height: the robot has left the floor
 _TWO_PI = 2.0 * math.pi
-_TILT_MAX = (1.0 - TIPPED_UP_Z) / 2.0  # on x^2 + y^2 of the chassis quaternion
+TILT_MAX = (1.0 - TIPPED_UP_Z) / 2.0  # on x^2 + y^2 of the chassis quaternion
 
 
 def check_divisible(control_step: float, physics_step: float) -> int:
@@ -123,7 +123,7 @@ class DynamicPlant(Plant):
         self.scale = float(world.scale)
         self.m = world.m
         self.handles = h = world.handles
-        self._noise, self._rng = _check_noise(pose_noise_std, rng)
+        self._noise, self._rng = check_noise(pose_noise_std, rng)
 
         self.model = copy.deepcopy(world.model)
         self.model.opt.timestep = self.physics_step
@@ -222,41 +222,11 @@ class DynamicPlant(Plant):
         the bandwidth is kd / I = wheel_bandwidth; with its feedforward the wheel follows
         the reference ramp whatever the feedback's bandwidth (its lag is dt / 2).
         """
-        w = self.wheels
-        inertia, rotation = float(w.translation_inertia[0]), float(w.rotation_inertia[0])
-        if self._law is None:
-            gain = self.params.wheel_kv
-            out = {
-                "drive": "velocity_servo",
-                "wheel_loop": "MuJoCo velocity actuator, torque = kv (w_ref - w), clamped",
-                "wheel_kv": gain,
-            }
-        else:
-            gain = float(self._law.kd[0, 0])
-            out = {
-                "drive": "torque",
-                "wheel_loop": "tau = M_w dw_r/dt + c(w_r) + kd (w_r - w), clamped; w_r the "
-                "first-order hold of the commands (a ramp over each control step)",
-                "wheel_kd": gain,
-                "wheel_bandwidth": self.params.wheel_bandwidth,
-                "wheel_inertia_matrix_kg_m2": w.inertia[0].tolist(),
-                "first_moment_kg_m": float(w.first_moment[0]),
-                "caster_drag_n": float(w.caster_drag[0]),
-                "reference_lag_s": self.control_step / 2,
-            }
-        out.update({
-            "reflected_inertia_kg_m2": inertia,
-            "rotation_inertia_kg_m2": rotation,
-            "bandwidth_rad_s": gain / inertia,
-            "bandwidth_rotation_rad_s": gain / rotation,
-            "time_constant_s": inertia / gain,
-            "torque_limit": self.params.torque_limit,
-            "wheel_speed_limit": self.params.wheel_speed_limit,
-            "physics_step": self.physics_step,
-            "substeps": self._nsub,
-            "scale_m_per_unit": self.scale,
-        })  # fmt: skip
-        return out
+        kd = None if self._law is None else float(self._law.kd[0, 0])
+        return describe_drive(
+            self.params, self.wheels, kd, self.control_step, self.physics_step, self._nsub,
+            self.scale,
+        )  # fmt: skip
 
     def extras(self) -> dict[str, np.ndarray]:
         """Per-robot quantities of the step just taken (fresh arrays).
@@ -283,7 +253,7 @@ class DynamicPlant(Plant):
             w_ref = np.maximum(np.minimum(self._targets, self._limit), -self._limit)
             demand = self.params.wheel_kv * (w_ref - self._w_start)
         else:
-            demand = self._law.demand(self._act_in, self._ctrl_in, self._w_start)
+            demand = self._law.demand(self._act_start, self._ctrl_in, self._w_start)
         return {
             "wheel_torque": torque,
             "wheel_speed": d.qvel[self._wheel_v],
@@ -332,6 +302,7 @@ class DynamicPlant(Plant):
             self.wheels, kd, self.control_step, self.physics_step, p.wheel_speed_limit, w0
         )
         self._law.reference(w0, self._act_in, self._ctrl_in)  # hold the start: no torque
+        self._act_start = self._act_in.copy()
         self._flush_torque_inputs()
 
     def _torque_inputs(self, targets: np.ndarray) -> None:
@@ -339,6 +310,8 @@ class DynamicPlant(Plant):
         w_new = self._law.reference(targets, self._act_in, self._ctrl_in)
         if not math.isfinite(w_new.sum()):  # NaN survives the clamp (inf does not)
             self._diverged("non-finite wheel command", ~np.isfinite(w_new).all(axis=1))
+        # the activation as the step starts: _act_in may be a view MuJoCo integrates
+        self._act_start = self._act_in.copy()
         self._flush_torque_inputs()
 
     def _flush_torque_inputs(self) -> None:
@@ -373,39 +346,20 @@ class DynamicPlant(Plant):
         # tilt = x^2 + y^2 = (1 - Uz) / 2, Uz the z component of the chassis z axis
         tilt = self._sq[:, 1] + self._sq[:, 2]
         z = self._q[:, 2]
-        if not (tilt.max() <= _TILT_MAX and self._z_lo <= z.min() and z.max() <= self._z_hi):
-            tipped, low, high = ~(tilt <= _TILT_MAX), z < self._z_lo, z > self._z_hi
-            cause = "tipped over" if tipped.any() else "fell through the floor"
-            if not tipped.any() and high.any():
-                cause = "left the floor"
-            self._diverged(f"runaway robot: {cause}", tipped | low | high)
+        if not (tilt.max() <= TILT_MAX and self._z_lo <= z.min() and z.max() <= self._z_hi):
+            tipped, low, high = ~(tilt <= TILT_MAX), z < self._z_lo, z > self._z_hi
+            self._diverged(runaway_cause(tipped, low, high), tipped | low | high)
 
     def _raise_warning(self) -> None:
         # The counters start at zero and the first nonzero one ends the run, so any
         # nonzero counter is a new warning. The pose is left at the last good step.
         kind = int(np.flatnonzero(self._warnings)[0])
-        name = mujoco.mjtWarning(kind).name
         info = int(self.data.warning[kind].lastinfo)
         robot = self._robot_of_warning(kind, info)
-        cause = f"MuJoCo warning {name} (index {info})"
-        raise DivergedError(self.time, cause, robot)
+        raise DivergedError(self.time, warning_cause(kind, info), robot)
 
     def _robot_of_warning(self, kind: int, info: int) -> int | None:
-        model = self.model
-        if kind in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL):
-            body = model.dof_bodyid[info] if 0 <= info < model.nv else -1
-        elif kind == mujoco.mjtWarning.mjWARN_BADQPOS:
-            joints = np.flatnonzero(model.jnt_qposadr <= info)
-            body = model.jnt_bodyid[joints[-1]] if len(joints) and info < model.nq else -1
-        elif kind == mujoco.mjtWarning.mjWARN_BADCTRL:
-            rows = np.flatnonzero((self._act == info).any(axis=1))
-            return int(rows[0]) + 1 if len(rows) else None
-        else:
-            return None
-        if body < 0:
-            return None
-        hits = np.flatnonzero(self.handles.free_body == model.body_rootid[body])
-        return int(hits[0]) + 1 if len(hits) else None
+        return warning_robot(self.model, self.handles, self._act, kind, info)
 
     def _diverged(self, cause: str, bad: np.ndarray):
         idx = np.flatnonzero(bad)
@@ -413,7 +367,88 @@ class DynamicPlant(Plant):
         raise DivergedError(self.time, cause, robot)
 
 
-def _check_noise(std, rng):
+def describe_drive(
+    params: RobotParams,
+    wheels,
+    kd: float | None,
+    control_step: float,
+    physics_step: float,
+    nsub: int,
+    scale: float,
+) -> dict:
+    """:meth:`DynamicPlant.describe` of a run: ``wheels`` its WheelDynamics (robot 1 is
+    reported), ``kd`` robot 1's torque-drive feedback gain, or None for the servo."""
+    w = wheels
+    inertia, rotation = float(w.translation_inertia[0]), float(w.rotation_inertia[0])
+    if kd is None:
+        gain = params.wheel_kv
+        out = {
+            "drive": "velocity_servo",
+            "wheel_loop": "MuJoCo velocity actuator, torque = kv (w_ref - w), clamped",
+            "wheel_kv": gain,
+        }
+    else:
+        gain = kd
+        out = {
+            "drive": "torque",
+            "wheel_loop": "tau = M_w dw_r/dt + c(w_r) + kd (w_r - w), clamped; w_r the "
+            "first-order hold of the commands (a ramp over each control step)",
+            "wheel_kd": gain,
+            "wheel_bandwidth": params.wheel_bandwidth,
+            "wheel_inertia_matrix_kg_m2": w.inertia[0].tolist(),
+            "first_moment_kg_m": float(w.first_moment[0]),
+            "caster_drag_n": float(w.caster_drag[0]),
+            "reference_lag_s": control_step / 2,
+        }
+    out.update({
+        "reflected_inertia_kg_m2": inertia,
+        "rotation_inertia_kg_m2": rotation,
+        "bandwidth_rad_s": gain / inertia,
+        "bandwidth_rotation_rad_s": gain / rotation,
+        "time_constant_s": inertia / gain,
+        "torque_limit": params.torque_limit,
+        "wheel_speed_limit": params.wheel_speed_limit,
+        "physics_step": physics_step,
+        "substeps": nsub,
+        "scale_m_per_unit": scale,
+    })  # fmt: skip
+    return out
+
+
+def warning_cause(kind: int, info: int) -> str:
+    """The cause :class:`DynamicPlant` reports for MuJoCo warning ``kind`` (mjtWarning)."""
+    return f"MuJoCo warning {mujoco.mjtWarning(kind).name} (index {info})"
+
+
+def warning_robot(model, handles, act: np.ndarray, kind: int, info: int) -> int | None:
+    """The robot (1-based) that MuJoCo warning ``kind`` with ``lastinfo`` ``info`` names,
+    or None: a dof (BADQACC, BADQVEL), a qpos address (BADQPOS) or an actuator (BADCTRL;
+    ``act`` (m, 2) the robots' actuator ids)."""
+    if kind in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL):
+        body = model.dof_bodyid[info] if 0 <= info < model.nv else -1
+    elif kind == mujoco.mjtWarning.mjWARN_BADQPOS:
+        joints = np.flatnonzero(model.jnt_qposadr <= info)
+        body = model.jnt_bodyid[joints[-1]] if len(joints) and info < model.nq else -1
+    elif kind == mujoco.mjtWarning.mjWARN_BADCTRL:
+        rows = np.flatnonzero((act == info).any(axis=1))
+        return int(rows[0]) + 1 if len(rows) else None
+    else:
+        return None
+    if body < 0:
+        return None
+    hits = np.flatnonzero(handles.free_body == model.body_rootid[body])
+    return int(hits[0]) + 1 if len(hits) else None
+
+
+def runaway_cause(tipped: np.ndarray, low: np.ndarray, high: np.ndarray) -> str:
+    """The cause :class:`DynamicPlant` reports for runaway robots, from (m,) masks."""
+    cause = "tipped over" if tipped.any() else "fell through the floor"
+    if not tipped.any() and high.any():
+        cause = "left the floor"
+    return f"runaway robot: {cause}"
+
+
+def check_noise(std, rng):
     """(3,) std of x, y, theta, and the generator; (None, None) without noise."""
     values = np.asarray(std, dtype=float)
     if values.ndim == 0:

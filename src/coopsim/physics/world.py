@@ -54,6 +54,7 @@ def build_world(
     path=None,
     physics_step: float = DEFAULT_PHYSICS_STEP,
     collide_robots: bool = True,
+    draw_path: bool = True,
 ) -> World:
     """Compile a world with one robot per row of ``initial_poses`` (m, 3): x, y, theta.
 
@@ -67,6 +68,10 @@ def build_world(
     physics_step  MuJoCo timestep in s.
     collide_robots  robots collide with each other (the paper's laws do not avoid
                   collisions); False keeps only robot-floor contacts.
+    draw_path     False: ``path`` still sizes the floor and the cameras, but no capsules
+                  are added. The physics is the same (the capsules never collide), and
+                  worlds whose paths differ get models of one layout (same ngeom), which
+                  is what :mod:`coopsim.physics.batch` steps together.
     """
     params = RobotParams() if params is None else params
     poses = _check_poses(initial_poses)
@@ -96,7 +101,7 @@ def build_world(
     if markers:
         for j, (x, y, th) in enumerate(zip(xy[:, 0], xy[:, 1], poses[:, 2], strict=True), 1):
             _ghost(arena, j, x, y, th)
-    if path is not None:
+    if path is not None and draw_path:
         _polyline(arena, _check_path(path) * scale, width=max(0.002, 0.004 * max(half) / 5))
     xml = arena.to_xml_string()
     model = mujoco.MjModel.from_xml_string(xml, arena.get_assets())
