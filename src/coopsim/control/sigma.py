@@ -76,6 +76,9 @@ class SigmaProcessController:
 
     def sigma(self, t, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (11): x2 (B, m) and x_3..x_n (B, m, n-2), for q (B, m, n)."""
+        if self.n == 3:  # one sigma state: elementwise (the common case, and the fast one)
+            x = q[..., 2:] * np.exp(self.gamma * t)[:, None, None]
+            return q[..., 1] - x[..., 0] * self.mu[:, :1], x
         scale = np.exp(self.gamma * t)[:, None] ** (self._k - 2)  # (beta / eta)^{k-2}
         x = q[..., 2:] * scale[:, None, :]
         x2 = q[..., 1] - np.einsum("bmk,bk->bm", x, self.mu)
@@ -112,8 +115,13 @@ class SigmaProcessController:
             x2, x = self.sigma(t, q)
         u1 = -r[..., 0] + (eta * self._avg)[:, None]
         ratio = self.beta[:, None] * u1 / eta[:, None]  # beta u1 / eta
-        mux = np.einsum("bmk,bk->bm", x, self.mu)
-        comp = np.einsum("bmk,bk->bm", x, self._gain) + self.mu[:, :1] * (x2 + mux) * ratio
+        if self.n == 3:
+            x3 = x[..., 0]
+            mux, gx = x3 * self.mu[:, :1], x3 * self._gain[:, :1]
+        else:
+            mux = np.einsum("bmk,bk->bm", x, self.mu)
+            gx = np.einsum("bmk,bk->bm", x, self._gain)
+        comp = gx + self.mu[:, :1] * (x2 + mux) * ratio
         if self.n > 3:  # sum_{k>=4} mu_k x_{k-1}
             comp = comp + np.einsum("bmk,bk->bm", x[..., :-1], self.mu[:, 1:]) * ratio
         u = np.empty((*q.shape[:2], 2))

@@ -126,9 +126,20 @@ class Network:
         # others go through the ring of messages due to arrive.
         fixed = np.ones(self.B, dtype=bool)
         fixed[self._random] = False
+        self._not_random = np.flatnonzero(fixed)
+        # The paper's channel (one delay on every link, no jitter, no loss) over a fixed
+        # or switching graph: r = L y(k - N) through the Laplacian, one product per run.
+        uniform = fixed & np.array([c.link_delay is None for c in channels])
+        if self.links.proximity:
+            uniform[:] = False
+        self._lap_rows = np.flatnonzero(uniform)
+        self._link_rows = np.flatnonzero(~uniform)
+        fixed &= ~uniform
         self._fixed_rows = np.flatnonzero(fixed)
         self._all_fixed = bool(fixed.all())
         self._fixed_base = self._base[self._fixed_rows]  # (Bf, L)
+        if self._lap_rows.size:
+            self._setup_laplacians()
         self.hlen = max(c.max_delay for c in channels) + 1
         self._ring = self.hlen
         self._stamp = np.zeros((self.B, n_links), dtype=np.int64)  # newest stamp held
@@ -148,6 +159,21 @@ class Network:
         self.history: np.ndarray | None = None
         self._held: tuple[np.ndarray, np.ndarray] | None = None
 
+    def _setup_laplacians(self) -> None:
+        """L (Ba, G, N, N) of each graph of the runs on the Laplacian path, whether each
+        node hears anyone (Ba, G, N), and their delays (Ba,)."""
+        rows, n = self._lap_rows, self.n_nodes
+        w = self.links.weights[rows]  # (Ba, G, L)
+        lap = np.zeros((rows.size, w.shape[1], n, n))
+        lap[:, :, self._dst, self._src] = -w
+        idx = np.arange(n)
+        lap[:, :, idx, idx] = w @ (self._dst[:, None] == idx[None, :])  # in-degree
+        self._laps = lap
+        self._hears = (w @ (self._dst[:, None] == idx[None, :])) > 0  # (Ba, G, N)
+        self._lap_delay = np.array([self.channels[b].delay for b in rows], dtype=np.int64)
+        self._lap_all = rows.size == self.B
+        self._ga = np.arange(rows.size)
+
     def _push(self, k: int, y: np.ndarray) -> None:
         if self.history is None:  # constant history before t = 0
             self.history = np.repeat(y[None], self.hlen, axis=0)  # (H, B, N, c)
@@ -161,14 +187,21 @@ class Network:
         and ``own`` (B, L, c) the receiver's value at the same stamp, ``age`` (B, L) ticks
         since that message was sent. The relative information r is the weighted sum of
         own - sender over each agent's in-links."""
-        own, other = self._held
+        own, other = (a.copy() for a in self._held)
+        stamp = self._stamp.copy()
+        if self._lap_rows.size:  # the Laplacian path holds nothing per link: its stamps
+            rows = self._lap_rows
+            st = np.maximum(k - self._lap_delay, 0)[:, None].repeat(self._src.size, 1)
+            own[rows] = self.history[st % self.hlen, rows[:, None], self._dst]
+            other[rows] = self.history[st % self.hlen, rows[:, None], self._src]
+            stamp[rows] = st
         return {
             "src": self._src,
             "dst": self._dst,
             "weight": self._w,
-            "sender": other.copy(),
-            "own": own.copy(),
-            "age": k - self._stamp,
+            "sender": other,
+            "own": own,
+            "age": k - stamp,
         }
 
     def exchange(self, k: int, y: np.ndarray, positions=None):
@@ -176,18 +209,40 @@ class Network:
         self._push(k, y)
         w, graph = self.links.at(k, positions)
         self._w = w
+        if self._lap_rows.size and self._lap_all:
+            r, age = self._through_laplacian(k, graph)
+            return r, graph, age
         self._receive(k)
+        rows = self._link_rows
         own, other = self._held
         n_links = self._src.size
-        diff = np.zeros((self.B, n_links + 1, y.shape[2]))
-        np.multiply(w[:, :, None], own - other, out=diff[:, :n_links])
-        r = diff[:, self._in].sum(axis=2)  # (B, m, c)
-        age = np.zeros((self.B, n_links + 1), dtype=np.int64)
-        np.subtract(k, self._stamp, out=age[:, :n_links], where=w > 0)
-        return r, graph, age[:, self._in].max(axis=2)
+        diff = np.zeros((rows.size, n_links + 1, y.shape[2]))
+        np.multiply(w[rows, :, None], own[rows] - other[rows], out=diff[:, :n_links])
+        age_l = np.zeros((rows.size, n_links + 1), dtype=np.int64)
+        np.subtract(k, self._stamp[rows], out=age_l[:, :n_links], where=w[rows] > 0)
+        if not self._lap_rows.size:
+            return diff[:, self._in].sum(axis=2), graph, age_l[:, self._in].max(axis=2)
+        r = np.empty((self.B, self.m, y.shape[2]))
+        age = np.empty((self.B, self.m), dtype=np.int64)
+        r[rows] = diff[:, self._in].sum(axis=2)  # (B, m, c)
+        age[rows] = age_l[:, self._in].max(axis=2)
+        r[self._lap_rows], age[self._lap_rows] = self._through_laplacian(k, graph)
+        return r, graph, age
+
+    def _through_laplacian(self, k: int, graph: np.ndarray):
+        """r = L y(k - N) and the ages for the runs on the Laplacian path."""
+        rows = self._lap_rows
+        stamp = np.maximum(k - self._lap_delay, 0)  # (Ba,)
+        yd = self.history[stamp % self.hlen, rows]  # (Ba, N, c)
+        g = graph[rows]
+        lap = self._laps[self._ga, g]  # (Ba, N, N)
+        r = np.einsum("bij,bjc->bic", lap[:, self.offset :], yd)
+        age = np.where(self._hears[self._ga, g][:, self.offset :], (k - stamp)[:, None], 0)
+        return r, age
 
     def _receive(self, k: int) -> None:
-        """Send tick k's messages into the channel; take in those arriving at tick k."""
+        """Send tick k's messages into the channel; take in those arriving at tick k (the
+        runs on the link path; the Laplacian path reads the history itself)."""
         if self._fixed_rows.size:
             self._receive_fixed(k)
         if self._random:
@@ -226,7 +281,7 @@ class Network:
                 loss = np.where(self._bad[b], ch.loss_bad, ch.loss_good)
                 sent[b] = ~(rng.random(n) < loss)
         slot = (k + delay) % self._ring
-        sent[self._fixed_rows] = False  # those runs read the history directly
+        sent[self._not_random] = False  # those runs read the history directly
         bi, li = np.nonzero(sent)
         self._due[slot[bi, li], bi, li] = k  # k is newer than anything due there
         arrived = self._due[k % self._ring]  # (B, L)

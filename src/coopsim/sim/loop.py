@@ -289,12 +289,14 @@ class Loop:
         """(B,) bool: the ``runs`` whose state or command is non-finite or beyond the
         bound (the fast path is two reductions; NaN fails <=); causes in ``causes``."""
         with np.errstate(invalid="ignore"):
-            big_y = np.abs(y).max(axis=2)  # (B, m)
-            big_c = np.abs(cmd).max(axis=2)
-        ok = (big_y.max(axis=1) <= self.bound) & (big_c.max(axis=1) <= self.bound)
+            ok = (np.abs(y).max(axis=(1, 2)) <= self.bound) & (
+                np.abs(cmd).max(axis=(1, 2)) <= self.bound
+            )
         bad = runs & ~ok
         for b in np.flatnonzero(bad):
-            self.causes[int(b)] = (t, *_cause(y[b], cmd[b], big_y[b], big_c[b], self.bound[b]))
+            with np.errstate(invalid="ignore"):
+                big_y, big_c = np.abs(y[b]).max(axis=1), np.abs(cmd[b]).max(axis=1)
+            self.causes[int(b)] = (t, *_cause(y[b], cmd[b], big_y, big_c, self.bound[b]))
         return bad
 
     def run(self) -> list[Outcome]:

@@ -103,7 +103,32 @@ class Record:
 
 def _grow(arr: np.ndarray, rows: int) -> np.ndarray:
     """``arr`` with room for ``rows`` rows; the new rows are unwritten (np.empty: memory is
-    touched only when the loop writes a tick)."""
-    out = np.empty((rows, *arr.shape[1:]), dtype=arr.dtype)
+    touched only when the loop writes a tick).
+
+    numpy asks the kernel for transparent huge pages on arrays above 4 MB; where THP is
+    in madvise mode with direct compaction (this project's VMs), each first touch of such
+    an array then compacts memory: a (1001, 256, 5, 3) record took 0.5 s to fill instead
+    of 0.04 s. The record is written a row at a time, so small pages lose nothing."""
+    with _small_pages():
+        out = np.empty((rows, *arr.shape[1:]), dtype=arr.dtype)
     out[: len(arr)] = arr
     return out
+
+
+class _small_pages:
+    """Within the block, numpy does not madvise new large arrays for huge pages."""
+
+    try:  # numpy >= 2
+        from numpy._core import multiarray as _set
+    except ImportError:  # numpy 1.x
+        from numpy.core import multiarray as _set
+
+    def __enter__(self):
+        ma = self._set
+        self._prev = ma._get_madvise_hugepage() if hasattr(ma, "_get_madvise_hugepage") else None
+        if self._prev is not None:
+            ma._set_madvise_hugepage(False)
+
+    def __exit__(self, *exc):
+        if self._prev is not None:
+            self._set._set_madvise_hugepage(self._prev)
