@@ -206,3 +206,24 @@ def test_a_batch_splits_what_cannot_share_a_loop():
     assert groups([build(s) for s in scns[:2]], "kinematic", size=1) == [[0], [1]]
     with pytest.raises(ConfigError, match="--batch"):
         groups([build(scns[0])], "kinematic", size=0)
+
+
+def test_batch_metrics_equal_each_runs_own():
+    """The metric series computed for a batch at once equal each run's own, to rounding."""
+    from coopsim.config import load_scenario
+    from coopsim.runner import run_batch, run_scenario
+
+    for rel, sets in (
+        ("paper/fig05_delay.yaml", [["comms.delay=0.05"], ["comms.delay=0.2"]]),
+        ("paper/fig10_virtual_tracking.yaml", [["controller.alpha=[4]"], ["controller.alpha=[6]"]]),
+        (
+            "paper/fig10_virtual_tracking.yaml",
+            [["governor.enabled=true"], ["physics.time_scale=2"]],
+        ),
+    ):
+        scns = [load_scenario(SCENARIOS / rel, ["duration=2", *s]) for s in sets]
+        for scn, res in zip(scns, run_batch(scns), strict=True):
+            alone = run_scenario(scn)
+            assert res.series.keys() == alone.series.keys()
+            for name, x in res.series.items():
+                np.testing.assert_allclose(x, alone.series[name], rtol=1e-12, atol=1e-12)

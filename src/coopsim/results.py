@@ -33,6 +33,35 @@ def metric_series(built: Built, arrays: dict, c: np.ndarray | None) -> dict[str,
     )
 
 
+def metric_series_batch(builts: list[Built], record, cs: list) -> list[dict[str, np.ndarray]]:
+    """:func:`metric_series` of B runs of one batch at once, from their shared record
+    (coopsim.sim.record.Record, (K+1, B, ...)): one dict per run, cut at the run's end.
+    ``cs`` holds each run's predicted limit (or None)."""
+    if any(c is None for c in cs) and not all(c is None for c in cs):
+        return [
+            metric_series(b, record.arrays(i), None if c is None else np.asarray(c))
+            for i, (b, c) in enumerate(zip(builts, cs, strict=True))
+        ]
+    ends = record.end
+    rows = int(ends.max()) + 1
+    s = record.s[:rows].copy()
+    for b, e in enumerate(ends):  # past a run's end its clock stays where it stopped
+        s[e + 1 :, b] = s[e, b]
+    first = builts[0]
+    robots = first.scenario.agents.model == "unicycle"
+    refs = [b.reference_at(s[:, i]) for i, b in enumerate(builts)]
+    ref = {k: np.stack([r[k] for r in refs], axis=1) for k in refs[0]}  # (rows, B, ...)
+    with np.errstate(all="ignore"):  # an ended run's rows past its end may be anything
+        named = metrics.series(
+            {"q": record.q[:rows], "state": record.state[:rows]},
+            offsets=np.stack([b.formation for b in builts]) if robots else None,
+            c=None if cs[0] is None else np.stack([np.asarray(c) for c in cs])[:, None, :],
+            qd=ref.get("qd"),
+            desired_pose=ref.get("pose"),
+        )
+    return [{k: v[: e + 1, b] for k, v in named.items()} for b, e in enumerate(ends)]
+
+
 def summarize(
     built: Built,
     outcome: Outcome,

@@ -7,12 +7,10 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
-
 from coopsim.build import Built, build
 from coopsim.config import Scenario
 from coopsim.errors import CoopsimError
-from coopsim.results import metric_series, summarize
+from coopsim.results import metric_series_batch, summarize
 from coopsim.sim.loop import Outcome
 from coopsim.simulation import Result, Simulation
 from coopsim.theory import enforce, report
@@ -89,11 +87,15 @@ def run_batch(
         t0 = time.perf_counter()
         outcomes = parts.loop().run()
         wall = (time.perf_counter() - t0) / len(members)
+        series = metric_series_batch(
+            [builts[i][0] for i in members],
+            outcomes[0].record,
+            [builts[i][1].get("c_predicted") for i in members],
+        )
         for b, (i, oc) in enumerate(zip(members, outcomes, strict=True)):
             built, theory = builts[i]
             arrays = oc.arrays()
-            c = theory.get("c_predicted")
-            named = metric_series(built, arrays, None if c is None else np.array(c))
+            named = series[b]
             oc.plant = parts.plant.describe(b)
             summary = summarize(
                 built, oc, theory=theory, mode=mode, wall=wall, arrays=arrays, named=named

@@ -23,7 +23,7 @@ import numpy as np
 
 def formation_error(poses: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     r = poses[..., :2]
-    dev = (r - r.mean(axis=-2, keepdims=True)) - (offsets - offsets.mean(axis=0))
+    dev = (r - r.mean(axis=-2, keepdims=True)) - (offsets - offsets.mean(axis=-2, keepdims=True))
     return np.sqrt((dev**2).sum(axis=-1).mean(axis=-1))
 
 
@@ -41,7 +41,8 @@ def limit_error(q: np.ndarray, c: np.ndarray) -> np.ndarray:
 
 
 def centroid_error(poses: np.ndarray, desired_pose: np.ndarray) -> np.ndarray:
-    return np.hypot(*(poses[..., :2].mean(axis=-2) - desired_pose[..., :2]).T)
+    d = poses[..., :2].mean(axis=-2) - desired_pose[..., :2]
+    return np.hypot(d[..., 0], d[..., 1])
 
 
 def heading_error(poses: np.ndarray, desired_pose: np.ndarray) -> np.ndarray:
@@ -53,7 +54,9 @@ def tracking_error(q: np.ndarray, qd: np.ndarray) -> np.ndarray:
 
 
 def series(arrays: dict, *, offsets=None, c=None, qd=None, desired_pose=None) -> dict:
-    """All the metrics that apply to this record, as {name: (K+1,) array}."""
+    """All the metrics that apply to this record, as {name: (K+1,) array}; every input may
+    carry extra leading axes (a batch: state (K+1, B, m, 3), offsets (B, m, 2), c (B, 1, n),
+    qd (K+1, B, n)), and the series then have them too."""
     q = arrays["q"]
     out = {"disagreement": disagreement(q)}
     if offsets is not None:

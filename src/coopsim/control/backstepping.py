@@ -211,8 +211,8 @@ class Backstepping:
     def terms_batch(self, q: np.ndarray, qd: np.ndarray, w: np.ndarray, alpha=None):
         """z (B, m, n), A (B, m) and B (B, m) for B runs: q (B, m, n), qd (B, n), w (B, n-1)."""
         mz, a, cb = self.maps_batch(w, alpha)
-        z = np.einsum("bmi,bki->bmk", q - qd[:, None, :], mz)
-        return z, np.einsum("bmk,bk->bm", z, a), np.einsum("bmk,bk->bm", q, cb)
+        z = (q - qd[:, None, :]) @ mz.transpose(0, 2, 1)  # stacked: each run as alone
+        return z, (z @ a[:, :, None])[..., 0], (q @ cb[:, :, None])[..., 0]
 
     def z(self, q: np.ndarray, qd: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Eq. (42): z_ij = q_ij - q_i^d - phi_ij (m, n); phi_i depends on z_{i+1..n}."""

@@ -81,7 +81,7 @@ class SigmaProcessController:
             return q[..., 1] - x[..., 0] * self.mu[:, :1], x
         scale = np.exp(self.gamma * t)[:, None] ** (self._k - 2)  # (beta / eta)^{k-2}
         x = q[..., 2:] * scale[:, None, :]
-        x2 = q[..., 1] - np.einsum("bmk,bk->bm", x, self.mu)
+        x2 = q[..., 1] - _dot(x, self.mu)
         return x2, x
 
     def message(self, t, q: np.ndarray) -> np.ndarray:
@@ -119,15 +119,19 @@ class SigmaProcessController:
             x3 = x[..., 0]
             mux, gx = x3 * self.mu[:, :1], x3 * self._gain[:, :1]
         else:
-            mux = np.einsum("bmk,bk->bm", x, self.mu)
-            gx = np.einsum("bmk,bk->bm", x, self._gain)
+            mux, gx = _dot(x, self.mu), _dot(x, self._gain)
         comp = gx + self.mu[:, :1] * (x2 + mux) * ratio
         if self.n > 3:  # sum_{k>=4} mu_k x_{k-1}
-            comp = comp + np.einsum("bmk,bk->bm", x[..., :-1], self.mu[:, 1:]) * ratio
+            comp = comp + _dot(x[..., :-1], self.mu[:, 1:]) * ratio
         u = np.empty((*q.shape[:2], 2))
         u[..., 0] = u1
         u[..., 1] = comp - r[..., 1]
         return u[0] if single else u
+
+
+def _dot(x: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """sum_k x[b, m, k] v[b, k]: (B, m), a stacked matmul (each run's product as alone)."""
+    return (x @ v[:, :, None])[..., 0]
 
 
 def _batch(q: np.ndarray, t) -> tuple[np.ndarray, np.ndarray, bool]:

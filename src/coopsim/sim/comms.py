@@ -236,7 +236,7 @@ class Network:
         yd = self.history[stamp % self.hlen, rows]  # (Ba, N, c)
         g = graph[rows]
         lap = self._laps[self._ga, g]  # (Ba, N, N)
-        r = np.einsum("bij,bjc->bic", lap[:, self.offset :], yd)
+        r = lap[:, self.offset :] @ yd  # stacked matmul: each run's product as alone
         age = np.where(self._hears[self._ga, g][:, self.offset :], (k - stamp)[:, None], 0)
         return r, age
 

@@ -113,7 +113,7 @@ class Governor(Clock):
         return None
 
     def rate(self, cmd: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
-        w = np.einsum("bmi,bij->bmj", cmd, self._ikt)  # (B, m, 2) wheel-rate targets
+        w = cmd @ self._ikt  # (B, m, 2) wheel-rate targets
         peak = np.abs(w).max(axis=(1, 2))
         with np.errstate(divide="ignore", invalid="ignore"):
             lam = np.where(peak * self._rate <= self._cap, self._rate, self._cap / peak)
