@@ -1,4 +1,5 @@
-"""Physics benchmark: what the DynamicPlant costs on top of bare MuJoCo stepping.
+"""Physics benchmark: what the DynamicPlant costs on top of bare MuJoCo stepping, and what
+the wheel layer (time governor + safety filter) costs on top of the closed loop.
 
 For m robots (on a 1 m grid, driving circles that never touch) and ``--seconds`` of
 simulated time it times, on the same compiled world and the same physics steps:
@@ -13,10 +14,16 @@ simulated time it times, on the same compiled world and the same physics steps:
            wheel-rate error in rad/s, to show it does track).
 
 and prints overhead = plant / raw (against the faster raw variant), the real-time factor
-(simulated / wall seconds) and the plant's cost per robot and control step. Every time
-is the best of ``--repeats`` runs (the machine is shared). Run:
+(simulated / wall seconds) and the plant's cost per robot and control step.
 
-    .venv/bin/python benchmarks/bench_physics.py [--seconds 10] [--repeats 3]
+``--wheel-layer`` times instead the whole dynamic closed loop (coopsim.Simulation: law,
+comms, governor, filter, plant) of m robots converging to a formation from a grid, with
+the governor and the safety filter on against both off, one run each (targets: at most
+1.5x at 5 robots, 1.2x at 50; cost per robot at 200 within 1.3x of that at 5), and the
+QP solve time per tick. Every time is the best of ``--repeats`` runs (the machine is
+shared). Run:
+
+    .venv/bin/python benchmarks/bench_physics.py [--seconds 10] [--repeats 3] [--wheel-layer]
 """
 
 from __future__ import annotations
@@ -119,6 +126,71 @@ def time_python_loop(world, dt: float, h: float, nctl: int) -> tuple[float, floa
     return elapsed, float(np.sqrt(np.mean((ref - data.qvel[wheel_v]) ** 2)))
 
 
+def formation_scenario(m: int, seconds: float) -> dict:
+    """m robots on a grid 1.2 m apart (48 units at scale 0.025), asked into a formation
+    on a grid 0.6 m apart: the law moves every robot and neighbours come within a few
+    safety distances, so the filter checks real pairs."""
+    n = math.ceil(math.sqrt(m))
+    k = np.arange(m)
+    start = np.c_[(k % n) * 48.0, (k // n) * 48.0, 0.3 * np.sin(k)]
+    goal = np.c_[(k % n) * 24.0, (k // n) * 24.0]
+    return {
+        "name": f"bench_{m}",
+        "problem": "stationary",
+        "duration": seconds,
+        "agents": {"initial_poses": start.tolist(), "formation": goal.tolist()},
+        "graph": {"family": "cycle"},
+        "controller": {"gamma": 0.05, "beta": 1.0, "eigenvalues": [-0.5]},
+        "checks": {"enforce": False},
+        "output": {"plots": False},
+    }
+
+
+def time_wheel_layer(m: int, seconds: float, on: bool) -> tuple[float, dict]:
+    from coopsim.config import parse_scenario
+    from coopsim.simulation import Simulation
+
+    data = formation_scenario(m, seconds)
+    data["governor"] = {"enabled": on}
+    data["safety"] = {"enabled": on}
+    sim = Simulation(parse_scenario(data), mode="dynamic", check=False)
+    res = sim.run()
+    return res.wall_time, res.summary
+
+
+def wheel_layer(args) -> None:
+    sizes = [m for m in args.sizes if m >= 5] or [5, 50, 200]
+    print(f"dynamic closed loop, {args.seconds:g} s, governor + safety filter on vs off")
+    print("per control tick (a governed run takes more ticks for the same controller time)")
+    print(f"{'m':>4} {'off us':>8} {'on us':>8} {'ratio':>6} {'us/robot on':>12} "
+          f"{'QP us/tick':>10} {'changed':>8} {'status':>10}")  # fmt: skip
+    per_robot, ratio = {}, {}
+    for m in sizes:
+        off_ticks = round(args.seconds / args.control_step)  # no governor: physical = controller
+        off = min(time_wheel_layer(m, args.seconds, False)[0] for _ in range(args.repeats))
+        off /= off_ticks  # s per tick
+        best, summary = None, None
+        for _ in range(args.repeats):
+            wall, summ = time_wheel_layer(m, args.seconds, True)
+            if best is None or wall < best:
+                best, summary = wall, summ
+        ticks = round(summary["t_end"] / args.control_step)  # the governed run ticks more
+        sf = summary.get("safety", {})
+        qp = 1e6 * (sf.get("solve_time_total_s") or 0.0) / max(ticks, 1)
+        best /= max(ticks, 1)
+        ratio[m], per_robot[m] = best / off, 1e6 * best / m
+        print(f"{m:>4} {1e6 * off:>8.0f} {1e6 * best:>8.0f} {ratio[m]:>6.2f} {per_robot[m]:>12.1f} "
+              f"{qp:>10.1f} {sf.get('changed_fraction', 0):>8.3f} {summary['status']:>10}")  # fmt: skip
+    for m, target in ((5, 1.5), (50, 1.2)):
+        if m in ratio:
+            print(f"target on/off <= {target} at m={m}: {ratio[m]:.2f} "
+                  f"{'ok' if ratio[m] <= target else 'MISSED'}")  # fmt: skip
+    if 5 in per_robot and 200 in per_robot:
+        r = per_robot[200] / per_robot[5]
+        print(f"target cost/robot(200) <= 1.3 cost/robot(5) with the layer on: {r:.2f} "
+              f"{'ok' if r <= 1.3 else 'MISSED'}")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated time per run")
@@ -127,7 +199,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
     ap.add_argument("--no-pyloop", action="store_true", help="skip the Python-loop variant")
+    ap.add_argument("--wheel-layer", action="store_true", help="time governor + filter instead")
     args = ap.parse_args()
+    if args.wheel_layer:
+        wheel_layer(args)
+        return
     dt, h = args.control_step, args.physics_step
     nctl = round(args.seconds / dt)
     nphys = nctl * round(dt / h)
