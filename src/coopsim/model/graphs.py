@@ -371,4 +371,3 @@ def _left_null(g: Digraph) -> np.ndarray:
     _, _, vh = np.linalg.svd(g.laplacian().T)
     w = vh[-1]
     return _frozen(w / w.sum())
-

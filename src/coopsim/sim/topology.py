@@ -265,4 +265,3 @@ class LinkWeights:
             return self.weights[:, 0], self._zero
         g = Schedule.many(self._schedules, k)
         return self.weights[self._rows, g], g
-
