@@ -28,6 +28,7 @@ from coopsim.build import (
 )
 from coopsim.constants import MODES
 from coopsim.errors import ConfigError
+from coopsim.sim import continuous
 from coopsim.sim.comms import Network
 from coopsim.sim.governor import Clock
 from coopsim.sim.loop import Loop
@@ -94,8 +95,19 @@ class Parts:
     duration: np.ndarray  # (B,) s of controller time
     bound: np.ndarray  # (B,) output.divergence_bound
     dt: float
+    hold: str = "zoh"  # control_hold: "continuous" runs coopsim.sim.continuous.ContinuousLoop
 
     def loop(self) -> Loop:
+        if self.hold == "continuous":
+            return continuous.ContinuousLoop(
+                self.plant,
+                self.agents,
+                self.controller,
+                self.network,
+                duration=self.duration,
+                dt=self.dt,
+                bound=self.bound,
+            )
         return Loop(
             self.plant,
             self.agents,
@@ -129,6 +141,9 @@ def parts_of(
         )
     first = builts[0]
     B = len(builts)
+    hold = first.scenario.control_hold
+    if hold == "continuous":
+        continuous.check_continuous(builts, mode)
     seeds = [b.scenario.seed for b in builts] if seeds is None else list(seeds)
     streams = [np.random.SeedSequence(s).spawn(2) for s in seeds]
     comms_rngs = [np.random.default_rng(c) for c, _ in streams]
@@ -138,18 +153,22 @@ def parts_of(
         if B != 1:
             raise ConfigError("controller", "a user's controller drives batches of one run")
         ctl = controller
+    elif hold == "continuous":
+        ctl = continuous.controller_of(builts)
     else:
         ctl = controller_of(builts)
+    network = (continuous.streams_of if hold == "continuous" else network_of)(builts, comms_rngs)
     return Parts(
         plant=plant,
         agents=agents,
         controller=ctl,
-        network=network_of(builts, comms_rngs),
+        network=network,
         clock=clock_of(builts, mode),
         safety=None if safety_of(first, mode) is None else [safety_of(b, mode) for b in builts],
         duration=np.array([b.scenario.duration for b in builts]),
         bound=np.array([b.scenario.output.divergence_bound for b in builts]),
         dt=first.dt,
+        hold=hold,
     )
 
 

@@ -29,6 +29,7 @@ from coopsim.sim.comms import (
     steps_of,
     times_rule,
 )
+from coopsim.sim.continuous import StreamChannel
 from coopsim.sim.governor import Clock, Governor, wheel_map
 
 
@@ -50,7 +51,7 @@ class Built:
     steps: int
     graphs: list[Digraph]  # agent graphs (augmented with node 0 when virtual)
     topology: Topology
-    channel: ChannelSpec
+    channel: ChannelSpec | StreamChannel  # StreamChannel (s) for control_hold: continuous
     mu: np.ndarray | None  # [mu_3..mu_n] (Problem 1)
     alpha: list[float] | None  # [alpha_3..alpha_n] (Problem 2)
     virtual: VirtualLaw | None
@@ -171,15 +172,21 @@ def topology_of(scn: Scenario) -> tuple[list[Digraph], Topology]:
 # --- comms ---------------------------------------------------------------------------
 
 
-def channel_of(scn: Scenario) -> ChannelSpec:
-    """The channel in whole control steps (delays, per-link delays, jitter, loss)."""
+def channel_of(scn: Scenario) -> ChannelSpec | StreamChannel:
+    """The channel in whole control steps (delays, per-link delays, jitter, loss); with
+    ``control_hold: continuous``, in seconds of any value (coopsim.sim.continuous)."""
     c, dt = scn.comms, scn.control_step
-    delay = steps_of(c.delay, dt, "comms.delay")
+    continuous = scn.control_hold == "continuous"
+
+    def steps(seconds: float, field: str):
+        return float(seconds) if continuous else steps_of(seconds, dt, field)
+
+    delay = steps(c.delay, "comms.delay")
     link = None
     if c.link_delays:
         off = 1 if scn.virtual_agent is not None else 0
         n = scn.m + off
-        link = np.full((n, n), delay, dtype=np.int64)
+        link = np.full((n, n), delay, dtype=float if continuous else np.int64)
         for i, ld in enumerate(c.link_delays):
             lo = 0 if off else 1
             for name, node in (("from", ld.sender), ("to", ld.receiver)):
@@ -187,8 +194,8 @@ def channel_of(scn: Scenario) -> ChannelSpec:
                     raise ConfigError(
                         f"comms.link_delays[{i}].{name}", f"nodes are {lo}..{scn.m}", value=node
                     )
-            link[ld.receiver - 1 + off, ld.sender - 1 + off] = steps_of(
-                ld.delay, dt, f"comms.link_delays[{i}].delay"
+            link[ld.receiver - 1 + off, ld.sender - 1 + off] = steps(
+                ld.delay, f"comms.link_delays[{i}].delay"
             )
     loss = {}
     if c.loss is not None:
@@ -201,9 +208,8 @@ def channel_of(scn: Scenario) -> ChannelSpec:
             loss_good=ls.loss_good,
             loss_bad=ls.loss_bad,
         )
-    return ChannelSpec(
-        delay=delay, link_delay=link, jitter=steps_of(c.jitter, dt, "comms.jitter"), **loss
-    )
+    kind = StreamChannel if continuous else ChannelSpec
+    return kind(delay=delay, link_delay=link, jitter=steps(c.jitter, "comms.jitter"), **loss)
 
 
 def network_of(built: Built | list[Built], rng) -> Network:
@@ -502,4 +508,3 @@ def safety_of(built: Built, mode: str):
         wheel_speed_limit=p.wheel_speed_limit,
         arena=sp.arena,
     )
-

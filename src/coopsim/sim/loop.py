@@ -54,6 +54,20 @@ class Outcome:
         return self.record.arrays(self.run)
 
 
+@dataclass(frozen=True)
+class Sensed:
+    """What phases 1-4 of tick k delivered, per run: the measurement y (B, m, d), the
+    chained state q (B, m, n), the relative information r (B, m, n_message), the active
+    graph (B,) and the message ages (B, m)."""
+
+    k: int
+    y: np.ndarray
+    q: np.ndarray
+    r: np.ndarray
+    graph: np.ndarray
+    age: np.ndarray
+
+
 class SingleRun:
     """A controller written for one run ((m, n) states, float t: coopsim.control.base)
     driven as a batch of one; its outputs are checked in its own shapes."""
@@ -169,6 +183,7 @@ class Loop:
         self.status = np.array(["running"] * self.B, dtype=object)
         self.causes: dict[int, tuple[float, str, int | None]] = {}  # run -> (t, cause, robot)
         self.last = None  # (r, graph index, ages) delivered by the comms at the last tick
+        self.sensed: Sensed | None = None  # what this tick's sense() delivered
         self._grid = self._rate is not None  # s on the fixed-rate grid
 
     @property
@@ -187,29 +202,48 @@ class Loop:
             return self.k >= self._steps
         return self.s >= self.duration * (1 - 1e-12)
 
-    def step(self, command: np.ndarray | None = None) -> None:
-        """One control tick (phases 1-10) of every active run.
-
-        ``command`` (B, m, 2), the plant's command ((v1, v2) for robots, (u1, u2) for
-        chained agents), replaces phases 5-7 for this tick: the controller still broadcasts
-        and the comms still deliver (``last``), the safety filter still applies, and the
-        clock runs at physical rate (lambda = 1)."""
-        k, s, plant, agents, ctl, rec = (
-            self.k, self.s, self.plant, self.agents, self.controller, self.record,
-        )  # fmt: skip
-        if k >= rec.capacity:  # a governed run outlasting the first allotment
-            rec.reserve(2 * rec.capacity + 1)
-        active = ~self.ended
+    def sense(self) -> Sensed:
+        """Phases 1-4 of this tick (measure, transform, broadcast, comms), once: what the
+        controller (or a policy) acts on. :meth:`act` does the rest; :meth:`step` both."""
+        if self.sensed is not None and self.sensed.k == self.k:
+            return self.sensed
+        k, s, ctl = self.k, self.s, self.controller
         with np.errstate(all="ignore"):  # an ended run's numbers may be anything
-            y = plant.state()
-            q = agents.to_chained(y)
+            y = self.plant.state()
+            q = self.agents.to_chained(y)
             msg = ctl.message(s, q)
             if k == 0:
                 msg = check_output("message", msg, (self.B, self.m, self.n_msg))
             if self.virtual is not None:
                 msg = np.concatenate([ctl.virtual_message(s)[:, None, :], msg], axis=1)
             r, graph, age = self.network.exchange(k, msg, y)
-            self.last = (r, graph, age)
+        self.last = (r, graph, age)
+        self.sensed = Sensed(k, y, q, r, graph, age)
+        return self.sensed
+
+    def step(self, command: np.ndarray | None = None) -> None:
+        """One control tick (phases 1-10) of every active run: :meth:`sense`, then
+        :meth:`act`."""
+        self.sense()
+        self.act(command)
+
+    def act(self, command: np.ndarray | None = None) -> None:
+        """Phases 5-10 of this tick, on what :meth:`sense` delivered (sensed first if it
+        was not).
+
+        ``command`` (B, m, 2), the plant's command ((v1, v2) for robots, (u1, u2) for
+        chained agents), replaces phases 5-7 for this tick: the controller still broadcasts
+        and the comms still deliver (``last``), the safety filter still applies, and the
+        clock runs at physical rate (lambda = 1)."""
+        sensed = self.sense()
+        k, s, plant, agents, ctl, rec = (
+            self.k, self.s, self.plant, self.agents, self.controller, self.record,
+        )  # fmt: skip
+        if k >= rec.capacity:  # a governed run outlasting the first allotment
+            rec.reserve(2 * rec.capacity + 1)
+        active = ~self.ended
+        y, q, r, graph, age = sensed.y, sensed.q, sensed.r, sensed.graph, sensed.age
+        with np.errstate(all="ignore"):
             lam = np.ones(self.B)
             if command is not None:
                 cmd = np.asarray(command, dtype=float)
