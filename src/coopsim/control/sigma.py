@@ -111,7 +111,7 @@ class SigmaProcessController:
         r = r[None] if single else r
         eta = self.eta(t)
         ct, cq, x2, x = self._cache
-        if cq is not q or ct is None or not np.array_equal(ct, t):
+        if cq is not q or ct is None or (ct is not t and not np.array_equal(ct, t)):
             x2, x = self.sigma(t, q)
         u1 = -r[..., 0] + (eta * self._avg)[:, None]
         ratio = self.beta[:, None] * u1 / eta[:, None]  # beta u1 / eta
@@ -136,6 +136,8 @@ def _dot(x: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def _batch(q: np.ndarray, t) -> tuple[np.ndarray, np.ndarray, bool]:
     """(q (B, m, n), t (B,), single): a single run's (m, n) and float t become a batch of one."""
+    if type(q) is np.ndarray and q.ndim == 3 and type(t) is np.ndarray and t.shape == q.shape[:1]:
+        return q, t, False  # the loop's own arrays: nothing to convert
     q = np.asarray(q, dtype=float)
     single = q.ndim == 2
     if single:

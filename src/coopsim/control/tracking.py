@@ -98,6 +98,8 @@ class TrackingController:
         self._rows = np.arange(self.B)
         self._last_k = self._qd.shape[-2] - 1
         self._zero = np.zeros((self.B, 2))
+        self._key: tuple | None = None  # (t, q) of the terms kept
+        self._kept: tuple | None = None
 
     def reference(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q^d (B, n), w (B, n-1), w2 (B,)) at controller times t (B,): indexed at a grid
@@ -137,9 +139,19 @@ class TrackingController:
         """z (B, m, n) of eq. (42) at controller time t (for recording); (m, n) for one run."""
         single = np.asarray(q).ndim == 2
         qb = np.asarray(q, dtype=float)[None] if single else np.asarray(q, dtype=float)
-        qd, w, _ = self._batched_reference(t)
-        z = self.bs.terms_batch(qb, qd, w, self.alpha)[0]
+        z = self._terms(t, qb)[0]
         return z[0] if single else z
+
+    def _terms(self, t, qb: np.ndarray):
+        """(z, A, B, w, w2) at t for q (B, m, n); kept for the same (t, q) objects, so the
+        loop's message() and control() of one tick compute them once."""
+        key = self._key
+        if key is not None and key[0] is t and key[1] is qb:
+            return self._kept
+        qd, w, w2 = self._batched_reference(t)
+        z, a, b = self.bs.terms_batch(qb, qd, w, self.alpha)
+        self._key, self._kept = (t, qb), (z, a, b, w, w2)
+        return self._kept
 
     def _batched_reference(self, t):
         qd, w, w2 = self.reference(np.broadcast_to(np.asarray(t, dtype=float), (self.B,)))
@@ -161,8 +173,7 @@ class TrackingController:
         single = np.asarray(q).ndim == 2
         qb = np.asarray(q, dtype=float)[None] if single else np.asarray(q, dtype=float)
         rb = r[None] if single else r
-        qd, w, w2 = self._batched_reference(t)
-        _, a, b = self.bs.terms_batch(qb, qd, w, self.alpha)
+        _, a, b, w, w2 = self._terms(t, qb)
         u = np.empty((*qb.shape[:2], 2))
         u[..., 0] = w[:, :1] - rb[..., 0]  # (48)
         u[..., 1] = w2[:, None] - rb[..., 1] + a - rb[..., 0] * b  # (49): u1 - w1 = -r[..., 0]

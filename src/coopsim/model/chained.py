@@ -129,7 +129,11 @@ def robot_inputs(u: np.ndarray, q: np.ndarray) -> np.ndarray:
     u = np.asarray(u, dtype=float)
     q = np.asarray(q, dtype=float)
     _check_pair(q, u, "q", "u", 3, 2)
-    return np.stack([u[..., 1] + q[..., 2] * u[..., 0], -u[..., 0]], axis=-1)
+    v = np.empty(u.shape)
+    np.multiply(q[..., 2], u[..., 0], out=v[..., 0])
+    v[..., 0] += u[..., 1]
+    np.negative(u[..., 0], out=v[..., 1])
+    return v
 
 
 def rk4_step(

@@ -170,6 +170,8 @@ class Network:
         lap[:, :, idx, idx] = w @ (self._dst[:, None] == idx[None, :])  # in-degree
         self._laps = lap
         self._hears = (w @ (self._dst[:, None] == idx[None, :])) > 0  # (Ba, G, N)
+        self._lap_agents = np.ascontiguousarray(lap[:, 0, self.offset :])  # fixed graph
+        self._hears_agents = self._hears[:, 0, self.offset :]
         self._lap_delay = np.array([self.channels[b].delay for b in rows], dtype=np.int64)
         self._lap_all = rows.size == self.B
         self._ga = np.arange(rows.size)
@@ -234,11 +236,14 @@ class Network:
         rows = self._lap_rows
         stamp = np.maximum(k - self._lap_delay, 0)  # (Ba,)
         yd = self.history[stamp % self.hlen, rows]  # (Ba, N, c)
-        g = graph[rows]
-        lap = self._laps[self._ga, g]  # (Ba, N, N)
-        r = lap[:, self.offset :] @ yd  # stacked matmul: each run's product as alone
-        age = np.where(self._hears[self._ga, g][:, self.offset :], (k - stamp)[:, None], 0)
-        return r, age
+        if self._laps.shape[1] == 1:  # a fixed graph
+            lap, hears = self._lap_agents, self._hears_agents
+        else:
+            g = graph[rows]
+            lap = self._laps[self._ga, g][:, self.offset :]  # (Ba, m, N)
+            hears = self._hears[self._ga, g][:, self.offset :]
+        r = lap @ yd  # stacked matmul: each run's product as alone
+        return r, np.where(hears, (k - stamp)[:, None], 0)
 
     def _receive(self, k: int) -> None:
         """Send tick k's messages into the channel; take in those arriving at tick k (the

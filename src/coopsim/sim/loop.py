@@ -184,6 +184,11 @@ class Loop:
         self.causes: dict[int, tuple[float, str, int | None]] = {}  # run -> (t, cause, robot)
         self.last = None  # (r, graph index, ages) delivered by the comms at the last tick
         self.sensed: Sensed | None = None  # what this tick's sense() delivered
+        self._ones = np.ones(self.B)
+        self._ones.setflags(write=False)
+        self._none = np.zeros(self.B, dtype=bool)
+        self._none.setflags(write=False)
+        self._bound_min = float(self.bound.min())
         self._grid = self._rate is not None  # s on the fixed-rate grid
 
     @property
@@ -244,7 +249,7 @@ class Loop:
         active = ~self.ended
         y, q, r, graph, age = sensed.y, sensed.q, sensed.r, sensed.graph, sensed.age
         with np.errstate(all="ignore"):
-            lam = np.ones(self.B)
+            lam = self._ones
             if command is not None:
                 cmd = np.asarray(command, dtype=float)
                 if cmd.shape != (self.B, self.m, 2):
@@ -268,7 +273,7 @@ class Loop:
                     cmd[b] = self.safety[b].filter(y[b], cmd[b])
             truth = plant.true_state()
             q_true = q if truth is y else agents.to_chained(truth)
-        bad = self._check(k * self.dt, truth, cmd, active)
+            bad = self._check(k * self.dt, truth, cmd, active)
         rec.log_step(k, truth, q_true, s, u, cmd, lam, graph, age)
         if bad.any():  # ended at tick k: keep the last good state as its final row
             for b in np.flatnonzero(bad):
@@ -306,7 +311,8 @@ class Loop:
         truth = self.plant.true_state()
         with np.errstate(all="ignore"):
             q_true = self.agents.to_chained(truth)
-        bad = self._check(k * self.dt, truth, np.zeros((self.B, self.m, 2)), runs)
+        with np.errstate(invalid="ignore"):
+            bad = self._check(k * self.dt, truth, np.zeros((self.B, self.m, 2)), runs)
         rec.log_state(k, runs, truth, q_true, self.s)
         for b in np.flatnonzero(bad):
             if not np.isfinite(truth[b]).all():  # keep the last good state
@@ -322,10 +328,11 @@ class Loop:
     def _check(self, t: float, y: np.ndarray, cmd: np.ndarray, runs: np.ndarray) -> np.ndarray:
         """(B,) bool: the ``runs`` whose state or command is non-finite or beyond the
         bound (the fast path is two reductions; NaN fails <=); causes in ``causes``."""
-        with np.errstate(invalid="ignore"):
-            ok = (np.abs(y).max(axis=(1, 2)) <= self.bound) & (
-                np.abs(cmd).max(axis=(1, 2)) <= self.bound
-            )
+        if np.abs(y).max() <= self._bound_min and np.abs(cmd).max() <= self._bound_min:
+            return self._none  # every run within every bound: two reductions
+        ok = (np.abs(y).max(axis=(1, 2)) <= self.bound) & (
+            np.abs(cmd).max(axis=(1, 2)) <= self.bound
+        )  # the caller ignores invalid-value warnings (NaN fails <=)
         bad = runs & ~ok
         for b in np.flatnonzero(bad):
             with np.errstate(invalid="ignore"):
