@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 DEMO ?= scenarios/paper/fig04_fixed_graph.yaml
 
-.PHONY: demo test bench lint sysdeps clean
+.PHONY: demo test fuzz bench lint sysdeps clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -21,6 +21,11 @@ demo: $(STAMP) sysdeps
 
 test: $(STAMP) sysdeps
 	$(PY) -m pytest
+
+# The property-based tests of tests/test_fuzz.py with many more examples than CI runs
+# (new ones each time; a failure prints the input that caused it).
+fuzz: $(STAMP)
+	COOPSIM_FUZZ=long $(PY) -m pytest tests/test_fuzz.py -x
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_kinematic.py

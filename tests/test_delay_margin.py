@@ -119,3 +119,192 @@ def test_dynamic_delay_margin_is_below_the_kinematic_one(tmp_path):
     rows = {r["mode"]: r for r in data["results"]}
     kin, dyn = rows["kinematic"]["boundary"], rows["dynamic"]["boundary"]
     assert 0.9 * TAU_STAR < dyn <= kin < TAU_STAR
+
+
+# --------------------------------------------------------------------- any digraph
+"""The predicted margins of theory["delay_margin"] (coopsim.model.margins) against the
+experiment, on digraphs outside Assumption 4 (complex or repeated eigenvalues), weighted
+and random ones, with and without the virtual agent, Problems 1 and 2, dt 0.01 and 0.02.
+
+Each case runs the two whole-step delays the sampled-data prediction brackets the
+boundary with: stable at the last one, unstable at the next. Tolerance: exact to the step,
+because the simulator's loop is the sampled one of the prediction (q1 and z1 are exact
+under the zero-order hold; the delay is a whole number of ticks). A finite horizon can
+only hide a slowly growing root; the cases are ones where the unstable mode of the first
+unstable delay shows within the run (docs/SWEEPS.md lists where it does not). The
+continuous margin sits the hold's dt/2 above the sampled one, so the boundary is within
+dt/2 of tau_c - dt/2."""
+
+
+def _states(m: int, n: int = 3, seed: int = 0) -> list:
+    return np.round(np.random.default_rng(seed).uniform(-2, 2, (m, n)), 3).tolist()
+
+
+def _ring(m: int, weights=1.0) -> dict:
+    return {"edges": [[i + 1, (i + 1) % m + 1] for i in range(m)], "weights": weights}
+
+
+def _random_digraph(m: int, seed: int, p: float = 0.3) -> dict:
+    """A random spanning tree plus each other edge with probability p, weights 0.5..2."""
+    rng = np.random.default_rng(seed)
+    perm = rng.permutation(m)
+    edges = {(int(perm[rng.integers(0, k)]), int(perm[k])) for k in range(1, m)}
+    edges |= {(a, b) for a in range(m) for b in range(m) if a != b and rng.random() < p}
+    edges = sorted(edges)
+    w = np.round(rng.uniform(0.5, 2.0, len(edges)), 2).tolist()
+    return {"edges": [[a + 1, b + 1] for a, b in edges], "weights": w}
+
+
+def _chained(problem: str, m: int, graph: dict, dt: float = 0.01, virtual=None) -> dict:
+    d = {
+        "name": "margin_case",
+        "problem": problem,
+        "control_step": dt,
+        "agents": {"model": "chained", "n": 3, "initial_states": _states(m)},
+        "graph": graph,
+        "comms": {"delay": dt},
+    }
+    if problem == "stationary":
+        d.update(duration=60.0, controller={"gamma": 0.3, "beta": 1.0, "eigenvalues": [-0.5]})
+    else:
+        d.update(
+            duration=40.0,
+            controller={"alpha": [1.0]},
+            reference={"w1": "1 + 0.5*sin(t)", "w2": "cos(0.5*t)", "qd0": [0.0, 0.0, 0.0]},
+        )
+    if virtual is not None:
+        d["virtual_agent"] = {"to": virtual, "weight": 1.0}
+    return d
+
+
+def _robots(rel: str, graph: dict, duration: float) -> dict:
+    return {**read_yaml(SCENARIOS / rel), "graph": graph, "duration": duration}
+
+
+MARGIN_CASES = {
+    "P1 directed ring 6 (the issue)": _chained("stationary", 6, _ring(6)),
+    "P1 directed ring 6, dt 0.02": _chained("stationary", 6, _ring(6), dt=0.02),
+    "P1 weighted directed ring 5": _chained("stationary", 5, _ring(5, [0.5, 2.0, 1.0, 1.5, 0.8])),
+    "P1 random digraph m=7": _chained("stationary", 7, _random_digraph(7, 11)),
+    "P1 random digraph m=6, virtual to 2, 4": _chained(
+        "stationary", 6, _random_digraph(6, 5), virtual=[2, 4]
+    ),
+    "P2 directed ring 6, virtual to all": _chained("tracking", 6, _ring(6), virtual="all"),
+    "P2 random digraph m=6": _chained("tracking", 6, _random_digraph(6, 3)),
+    "P2 random digraph m=6, dt 0.02": _chained("tracking", 6, _random_digraph(6, 3), dt=0.02),
+    "P2 robots, directed ring 5, virtual": _robots(
+        "paper/fig11_tracking_delay.yaml", {"family": "cycle", "directed": True}, 40.0
+    ),
+    "P1 robots, random digraph m=5, virtual": _robots(
+        "theorem6_virtual_delay.yaml", _random_digraph(5, 2), 60.0
+    ),
+}
+
+
+@pytest.fixture(scope="module")
+def backend():
+    with LocalBackend(2) as b:
+        yield b
+
+
+def _predicted(data: dict) -> dict:
+    from coopsim.build import build
+    from coopsim.config import parse_scenario
+    from coopsim.theory import report
+
+    return report(build(parse_scenario(data, source="case")))
+
+
+@pytest.mark.parametrize("name", list(MARGIN_CASES))
+def test_the_sampled_prediction_is_the_boundary(name, backend):
+    data = MARGIN_CASES[name]
+    th = _predicted(data)
+    dm, dt = th["delay_margin"], data["control_step"]
+    lo, hi = dm["sampled_last_stable_s"], dm["sampled_first_unstable_s"]
+    job = Job(data, name, "kinematic", ("checks.enforce=false",))
+    r = find_margin(job, backend, lo=lo, hi=hi, crit=Criterion(metric="disagreement"), echo=None)
+    assert r["error"] is None, r["error"]  # stable at lo, unstable at hi: the step predicted
+    assert (r["last_stable"], r["first_unstable"]) == (lo, hi)
+    assert r["predicted_sampled"] == dm["sampled_s"] and lo < dm["sampled_s"] <= hi
+    assert abs(r["boundary"] - (dm["continuous_s"] - dt / 2)) <= 0.6 * dt  # the hold's shift
+    if "Assumption 4 fails" in (th.get("tau_star_not_applicable") or ""):
+        assert r["tau_star"] is None and "boundary_over_tau_star" not in r
+
+
+def test_the_issue_ring_quotes_no_tau_star_and_finds_the_boundary(tmp_path, backend):
+    """coopsim check said tau < tau* = 0.607 on the 6-robot directed ring whose boundary is
+    0.225 s: now tau* is marked not applicable, and the default search starts from twice
+    the predicted margin, not from tau*."""
+    data = MARGIN_CASES["P1 directed ring 6 (the issue)"]
+    lines = []
+    r = find_margin(
+        Job(data, "ring6", "kinematic", ("checks.enforce=false",)),
+        backend,
+        lo=0.2,
+        crit=Criterion(metric="disagreement"),
+        echo=lines.append,
+    )
+    assert r["hi"] == pytest.approx(0.47)  # ceil(2 x 0.2332 / dt) steps
+    assert r["boundary"] == pytest.approx(0.225)
+    assert r["boundary_over_continuous"] == pytest.approx(0.225 / 0.23317, abs=1e-4)
+    assert "tau_star: not applicable: Assumption 4 fails" in lines[0]
+    assert "sampled 0.22817 s" in lines[0]
+    write_margin(tmp_path, "ring6", [r], Criterion())
+    row = (tmp_path / "delay_margin.csv").read_text().splitlines()
+    cols = dict(zip(row[0].split(","), row[1].split(","), strict=False))
+    assert cols["tau_star"] == "" and cols["predicted_sampled"].startswith("0.2281")
+
+
+RINGS = [("stationary", m) for m in (4, 5, 6, 7, 8)] + [("tracking", 5), ("tracking", 6)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("problem", "m"), RINGS)
+def test_the_full_search_on_directed_rings(problem, m, backend):
+    """The whole search from 0.6 to 1.4 times the prediction lands on the predicted step.
+    Problem 2 on the rings of 4, 7 and 8 is left out (docs/SWEEPS.md): on the 4-ring the z1
+    crossing lies 0.04 of a step above 0.55 s and z2, whose held compensation shifts its
+    margin by a fraction of a step, is already unstable there; on the 7- and 8-rings the
+    first unstable step grows at 0.005 and 0.001 /s, too slowly to show in 40-60 s (and
+    the 40 s runs' 4 s envelope windows, shorter than w1's period 2 pi s, read a stable
+    delay of the 7-ring as growing)."""
+    data = _chained(problem, m, _ring(m))
+    if problem == "stationary" and m == 8:
+        data["controller"]["gamma"] = 0.2  # Re lambda2 = 0.293 of the 8-ring
+    dm, dt = _predicted(data)["delay_margin"], data["control_step"]
+    lo = round(0.6 * dm["sampled_s"] / dt) * dt
+    hi = round(1.4 * dm["sampled_s"] / dt) * dt
+    r = find_margin(
+        Job(data, "ring", "kinematic", ("checks.enforce=false",)),
+        backend,
+        lo=lo,
+        hi=hi,
+        crit=Criterion(metric="disagreement"),
+        echo=None,
+    )
+    assert (r["last_stable"], r["first_unstable"]) == (
+        dm["sampled_last_stable_s"],
+        dm["sampled_first_unstable_s"],
+    )
+
+
+def test_sweep_plots_draw_tau_star_only_where_it_applies(tmp_path):
+    from coopsim.sweep.plots import plot_vs_param, tau_star_of
+
+    def rows(ts):
+        return [
+            {
+                "comms.delay": f"{d}",
+                "tau_star": ts,
+                "theorem": "Theorem 5",
+                "status": "completed",
+                "disagreement_final": 0.1 + d,
+            }
+            for d in (0.1, 0.2, 0.3)
+        ]
+
+    assert tau_star_of(rows(0.3711)) == (0.3711, False)
+    assert tau_star_of(rows("")) == (None, True)  # a delay theorem without tau*: n/a
+    assert tau_star_of(rows(float("nan"))) == (None, False)
+    plot_vs_param(tmp_path / "p.png", rows(""), "comms.delay", "disagreement", [])
+    assert (tmp_path / "p.png").stat().st_size > 0

@@ -478,7 +478,7 @@ def test_options_are_checked():
     for bad in (
         {"quality": "ultra"},
         {"camera": "side"},
-        {"overlays": ("trails", "labels")},
+        {"overlays": ("trails", "captions")},
         {"width": 8},
         {"fps": 0},
         {"speed": -1.0},

@@ -89,8 +89,16 @@ class Built:
 
 
 def agent_graph(spec: GraphSpec, m: int, where: str) -> Digraph:
-    """A graph among the m agents (0-based), from a GraphSpec in user numbering."""
-    directed = spec.directed
+    """A graph among the m agents (0-based), from a GraphSpec in user numbering.
+
+    ``directed`` unset: an edge list is taken as given (each [l, j] one-way), a named
+    family is undirected. ``directed: false`` on an edge list adds every reverse edge
+    [j, l] with the weight of [l, j]. A reverse edge also listed explicitly is merged
+    when its weight is the same (an undirected edge written from both ends is still one
+    edge) and an error when it differs: an undirected graph has one weight per edge, so
+    b_jl != b_lj contradicts ``directed: false``.
+    """
+    directed = spec.directed is not False if spec.family == "edges" else bool(spec.directed)
     w = spec.weights
     if spec.family != "edges" and isinstance(w, list):
         raise ConfigError(f"{where}.weights", "a named family takes a single weight", value=w)
@@ -121,6 +129,33 @@ def agent_graph(spec: GraphSpec, m: int, where: str) -> Digraph:
                     value=[a, b],
                 )
         edges.append((a - 1, b - 1))
+    if not directed:  # add each reverse edge, merging those listed explicitly
+        if isinstance(w, list) and len(w) != len(edges):
+            raise ConfigError(
+                f"{where}.weights",
+                f"has {len(w)} weights for {len(edges)} edges; give one per edge as listed",
+                value=w,
+            )
+        ws = w if isinstance(w, list) else [w] * len(edges)
+        first: dict[tuple[int, int], int] = {}
+        for i, e in enumerate(edges):
+            first.setdefault(e, i)  # a plain duplicate is reported by Digraph.from_edges
+        rev, rev_w = [], []
+        for i, (a, b) in enumerate(edges):
+            j = first.get((b, a))
+            if j is None:
+                rev.append((b, a))
+                rev_w.append(ws[i])
+            elif ws[j] != ws[i]:
+                lo, hi = sorted((i, j))
+                raise ConfigError(
+                    f"{where}.edges[{hi}]",
+                    f"is the reverse of edges[{lo}] with weight {ws[hi]:g} against "
+                    f"{ws[lo]:g}; an undirected graph (directed: false) has one weight per edge",
+                    hint="give both directions the same weight, or set directed: true",
+                )
+        edges = edges + rev
+        w = ws + rev_w if isinstance(w, list) else w
     return Digraph.from_edges(m, edges, w, field=f"{where}.edges")
 
 

@@ -9,14 +9,16 @@
     coopsim delay-margin SCENARIO
 
 Exit codes: 0 the run completed, 2 bad input (a message, no traceback), 3 diverged,
-130 interrupted.
+130 interrupted (Ctrl-C), 143 terminated (SIGTERM): the outputs so far are written.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from coopsim import __version__
@@ -25,6 +27,7 @@ from coopsim.constants import (
     EXIT_INPUT,
     EXIT_INTERRUPTED,
     EXIT_OK,
+    EXIT_TERMINATED,
     MODES,
     default_out,
     exit_code,
@@ -89,7 +92,7 @@ def cmd_run(args) -> int:
 
     scn = load(args)
     render_cli.prepare_video(args)  # picks MUJOCO_GL before a dynamic run imports mujoco
-    out = args.out or default_out(scn.name, args.mode)
+    out = args.out or default_out(scn.name, args.mode, scn.output.dir)
     res = run_scenario(
         scn,
         args.mode,
@@ -97,6 +100,8 @@ def cmd_run(args) -> int:
         plots_on=False if args.no_plots else None,
         echo=lambda line: print(line, flush=True),
     )
+    if res.summary["status"] == "interrupted":
+        record_signal(out)
     print(result_table(res.summary))
     print(f"  output: {out}")
     if args.video and res.summary["status"] != "interrupted":
@@ -107,16 +112,24 @@ def cmd_run(args) -> int:
 
 
 def cmd_check(args) -> int:
+    """The theory report (theorem, assumptions, c, tau* or why not, the delay margin, the
+    numerical horizon) and, for robots, the wheel feasibility of the kinematic solution
+    (coopsim.analysis.feasibility: one kinematic run). Exit 2 when an assumption fails and
+    checks are enforced; feasibility only informs."""
+    from coopsim.analysis.feasibility import format_feasibility, kinematic_feasibility
     from coopsim.build import build
     from coopsim.theory import failed, format_report, report
 
     scn = load(args)
-    rep = report(build(scn))
+    built = build(scn)
+    rep = report(built)
+    feas = kinematic_feasibility(built)
     if args.json:
-        print(json.dumps(rep, indent=2))
+        print(json.dumps({**rep, "feasibility": feas}, indent=2))
     else:
         print(f"scenario {scn.name}")
         print(format_report(rep))
+        print(format_feasibility(feas))
     return EXIT_INPUT if failed(rep) and scn.checks.enforce else EXIT_OK
 
 
@@ -127,11 +140,16 @@ def cmd_compare(args) -> int:
 
     scn = load(args)
     render_cli.prepare_video(args)
-    out = args.out or default_out(scn.name, "compare")
-    cmp = run_compare(scn, out)
+    out = args.out or default_out(scn.name, "compare", scn.output.dir)
+    try:
+        cmp = run_compare(scn, out)
+    except KeyboardInterrupt:
+        record_signal(out / "kinematic")
+        raise
     print(table(cmp))
     print(f"  output: {out}")
     if "interrupted" in cmp["status"].values():
+        record_signal(out, out / "kinematic", out / "dynamic")
         return EXIT_INTERRUPTED
     if args.video:
         from coopsim.render import render_side_by_side
@@ -148,7 +166,47 @@ def cmd_compare(args) -> int:
     return EXIT_DIVERGED if bad else EXIT_OK
 
 
+class Terminated(KeyboardInterrupt):
+    """Raised in the main thread when SIGTERM arrives, so that a terminated command takes
+    Ctrl-C's path (the outputs so far written, no partial file) and exits 143."""
+
+
+CAUSES = {"SIGINT": "interrupted by the user (SIGINT)", "SIGTERM": "terminated (SIGTERM)"}
+_stopped_by: list[str] = []  # the signal that stopped the command main() is running
+
+
+def _on_sigterm(signum, frame) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the shutdown is not cut short
+    _stopped_by.append("SIGTERM")
+    raise Terminated(CAUSES["SIGTERM"])
+
+
+def record_signal(*folders: Path) -> None:
+    """Name the signal in the ``cause`` of the interrupted runs in ``folders`` (their
+    summary.json, and comparison.json): the loop writes SIGINT's cause for any
+    KeyboardInterrupt, so a SIGTERM is written in here, after the run."""
+    from coopsim.results import write_json
+
+    if not _stopped_by or _stopped_by[-1] == "SIGINT":
+        return
+    cause = CAUSES[_stopped_by[-1]]
+    for folder in folders:
+        for path in (Path(folder) / "summary.json", Path(folder) / "comparison.json"):
+            try:
+                doc = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            entries = [doc, *doc.get("stopped", {}).values()]
+            changed = False
+            for e in entries:
+                if e.get("status") == "interrupted" and e.get("cause") != cause:
+                    e["cause"], changed = cause, True
+            if changed:
+                write_json(path, doc)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The command line: the exit code of the command (EXIT_* in coopsim.constants)."""
     from coopsim.render import cli as render_cli
     from coopsim.sweep import cli as sweep_cli
 
@@ -156,14 +214,24 @@ def main(argv: list[str] | None = None) -> int:
     handlers = {"run": cmd_run, "check": cmd_check, "compare": cmd_compare}
     handlers.update(render_cli.handlers())
     handlers.update(sweep_cli.handlers())
+    _stopped_by.clear()
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
     try:
-        return handlers[args.command](args)
+        code = handlers[args.command](args)
     except CoopsimError as exc:
         print(f"coopsim: error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
+        code = EXIT_INPUT
     except KeyboardInterrupt:
-        print("coopsim: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        code = EXIT_INTERRUPTED
+    finally:
+        if main_thread:  # None: a handler not set from Python; put the default back
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+    if code == EXIT_INTERRUPTED:  # the outputs so far are written
+        stopped_by = (_stopped_by or ["SIGINT"])[-1]
+        print(f"coopsim: {CAUSES[stopped_by]}", file=sys.stderr)
+        code = EXIT_TERMINATED if stopped_by == "SIGTERM" else EXIT_INTERRUPTED
+    return code
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@
     sim.step(np.zeros((5, 2)))  # or of your command: (v1, v2) per robot
     sim.state, sim.chained, sim.time, sim.messages   # what the loop sees now
     sim.model, sim.data         # MuJoCo's MjModel / MjData (dynamic mode)
+    sim.law_command()           # the law's command now, advancing nothing (coopsim.envs)
     result = sim.run()          # on to the end; the numbers of summary.json
     sim.save("out/")            # summary.json, trajectory.npz, plots (video=True: MP4)
 
@@ -209,6 +210,84 @@ class Simulation:
             return None
         box = self._loop.network.inbox(self._loop.k - 1)
         return {k: (v if k in ("src", "dst") else v[0]) for k, v in box.items()}
+
+    def initial_inbox(self) -> dict[str, np.ndarray]:
+        """What each link holds before the first tick, by the comms layer's convention that
+        the history is constant before t = 0 (coopsim.sim.comms): the keys of ``inbox``,
+        with ``sender`` and ``own`` the t = 0 messages of the true state, ``weight`` the
+        graph of tick 0 and ``age`` 0. Read-only: it calls the controller's ``message``
+        and ``virtual_message`` (the built-in laws keep no state) and advances nothing."""
+        loop = self._loop
+        y = self.plant.true_state()
+        msg = loop.controller.message(loop.s, self.agents.to_chained(y))
+        if loop.virtual is not None:
+            msg = np.concatenate([loop.controller.virtual_message(loop.s)[:, None], msg], axis=1)
+        links = loop.network.links
+        w, _ = links.at(0, y)
+        src, dst = links.src, links.dst
+        return {
+            "src": src,
+            "dst": dst,
+            "weight": w[0].copy(),
+            "sender": msg[0, src],
+            "own": msg[0, dst],
+            "age": np.zeros(src.size, dtype=np.int64),
+        }
+
+    def law_command(self, state: np.ndarray | None = None) -> np.ndarray:
+        """(m, 2) the command the scenario's controller gives now, without advancing anything
+        (no exchange, no random draw, no clock step): its ``control`` at the controller's
+        clock on the chained form of ``state`` (m, d) (measured poses or chained states;
+        default the true state) with the relative information the comms delivered at the
+        last tick (``messages``; before the first tick, that of ``initial_inbox``). No
+        governor and no safety filter. It is the law with one more control step of message
+        latency than ``step()``'s (which exchanges at the tick itself): on a fixed graph
+        with one delay N, no jitter and no loss, stepping with it runs the scenario with
+        ``comms.delay`` + ``control_step``."""
+        loop = self._loop
+        truth = self.plant.true_state()
+        y = truth if state is None else np.asarray(state, dtype=float)[None]
+        if y.shape != truth.shape:
+            raise ConfigError("state", f"has shape {y.shape[1:]}; expected {truth.shape[1:]}")
+        q = self.agents.to_chained(y)
+        if loop.last is not None:
+            r = loop.last[0]
+        else:
+            box = self.initial_inbox()
+            r = np.zeros((1, self.built.m, box["sender"].shape[1]))
+            diff = box["weight"][:, None] * (box["own"] - box["sender"])
+            np.add.at(r[0], box["dst"] - (self.built.n_nodes - self.built.m), diff)
+        u = loop.controller.control(loop.s, q, r)
+        return self.agents.to_command(u, q)[0]
+
+    @property
+    def last_command(self) -> np.ndarray | None:
+        """(m, 2) the command the plant held over the last tick, after the governor and the
+        safety filter (the record's ``cmd``); None before the first tick."""
+        k = self._loop.k
+        return None if k == 0 else self._loop.record.cmd[k - 1, 0].copy()
+
+    def trajectory(self) -> dict[str, np.ndarray]:
+        """The record so far without closing it (``result()`` closes it and computes the
+        summary): ``t``, ``s`` (k+1,), ``state`` (k+1, m, d) (its last row the current true
+        state), ``graph`` (k,), ``cmd`` (k, m, 2); a finished run's arrays as recorded."""
+        if self._outcome is not None:
+            return self._outcome.arrays()
+        loop, rec = self._loop, self._loop.record
+        k = loop.k
+        return {
+            "t": np.arange(k + 1) * loop.dt,
+            "s": np.append(rec.s[:k, 0], loop.s[0]),
+            "state": np.concatenate([rec.state[:k, 0], self.plant.true_state()]),
+            "graph": rec.graph[:k, 0].copy(),
+            "cmd": rec.cmd[:k, 0].copy(),
+        }
+
+    @property
+    def outcome(self) -> Outcome | None:
+        """The loop's outcome once the run has ended (``status`` completed or diverged,
+        ``t_end``, ``cause``, ``robot``), else None; cheaper than ``result()``."""
+        return self._outcome
 
     @property
     def model(self):

@@ -12,6 +12,19 @@ Theorem selection (Problem 1 / Problem 2):
 
 Switching with delay, jitter and message loss are beyond the paper (it omits them);
 the report says so and the run goes ahead.
+
+Delay bounds. ``tau_star`` (eq. 31 for Problem 1, pi / (2 lambda_max) for Problem 2) is
+in the report only where its theorem's assumptions hold (one fixed graph, Assumption 4:
+a spanning tree and distinct real Laplacian eigenvalues; Problem 1 also 0 < gamma <
+Re lambda2); otherwise ``tau_star_not_applicable`` holds the reason. Beyond the paper,
+``delay_margin`` is the margin of any fixed digraph, per eigenvalue (complex ones too),
+in continuous time and for the sampled-data loop the simulator runs
+(:mod:`coopsim.model.margins`); ``delay_margin_not_applicable`` says why it is missing.
+Neither is ever a non-finite or non-positive number.
+
+Numerical horizon. ``sigma_horizon_s``: x_k = q_k e^{(k-2) gamma t} amplifies the float64
+rounding of q_k; ``sigma_horizon_noise_s`` (with ``physics.pose_noise`` > 0) the same for
+measurement noise, which is far larger than rounding.
 """
 
 from __future__ import annotations
@@ -19,7 +32,8 @@ from __future__ import annotations
 import numpy as np
 
 from coopsim.build import Built
-from coopsim.errors import AssumptionError
+from coopsim.errors import AssumptionError, ConfigError
+from coopsim.model.margins import consensus_eigenvalues, delay_margin
 from coopsim.model.theory_math import (
     omega_matrix,
     predicted_limit_theorem1,
@@ -141,11 +155,153 @@ def report(built: Built) -> dict:
                 )
             )
 
+    shift = scn.controller.gamma if scn.problem == "stationary" else 0.0
+    _margin(built, out, kind, delayed, shift)
     if scn.problem == "stationary":
         _problem1(built, out, items, kind, virtual, delayed)
     else:
         _problem2(built, out, items, delayed)
     return out
+
+
+MARGIN_METHOD = (
+    "per Laplacian eigenvalue lambda (complex too): continuous, the first imaginary-axis "
+    "crossing of s - g + lambda e^(-tau (s - g)) (phase condition solved by brentq, checked "
+    "against the Lambert W rightmost root); sampled, the first crossing of |z| = e^(-g dt) "
+    "by z^(N+1) (z - 1) + lambda dt = 0 (zero-order hold, delay N whole ticks; "
+    "tau = (N + delta) dt inside a step); g = gamma (Problem 1, q1 modes) or 0 (Problem 2)"
+)
+
+
+def _margin(built, out: dict, kind: str, delayed: bool, shift: float) -> None:
+    """``delay_margin`` of a fixed graph (module docstring), or, where it is missing and
+    the scenario has a delay, ``delay_margin_not_applicable`` with the reason."""
+    scn = built.scenario
+    if kind != "fixed" or not built.graphs:
+        if delayed:
+            what = "a proximity graph" if scn.proximity is not None else "switching graphs"
+            out["delay_margin_not_applicable"] = (
+                f"{what}: the per-eigenvalue margin needs one fixed graph (the modes of a "
+                "switched loop do not decouple)"
+            )
+        return
+    try:
+        lam = consensus_eigenvalues(built.graphs[0].laplacian())
+        dm = delay_margin(
+            lam,
+            shift=shift,
+            dt=built.dt,
+            time_scale=scn.physics.time_scale,
+            sampled=scn.control_hold == "zoh",
+        )
+    except ConfigError as exc:
+        out["delay_margin_not_applicable"] = str(exc)
+        return
+    if not (np.isfinite(dm.continuous) and dm.continuous > 0):
+        out["delay_margin_not_applicable"] = f"no positive finite margin (got {dm.continuous!r})"
+        return
+    sampled = dm.sampled if dm.sampled is not None and np.isfinite(dm.sampled) else None
+    res = {
+        "continuous_s": float(dm.continuous),
+        "sampled_s": None if sampled is None or sampled <= 0 else float(sampled),
+        "dt": float(dm.dt),
+        "method": MARGIN_METHOD,
+        "worst_eigenvalue": [float(dm.eigenvalue.real), float(dm.eigenvalue.imag)],
+        "crossing_omega": float(dm.omega),
+        "shift": float(dm.shift),
+        "time_scale": float(dm.time_scale),
+    }
+    if res["sampled_s"] is not None:
+        n = dm.first_unstable_steps
+        res["sampled_last_stable_s"] = float(f"{(n - 1) * dm.dt:.12g}")
+        res["sampled_first_unstable_s"] = float(f"{n * dm.dt:.12g}")
+        z = dm.sampled_eigenvalue
+        res["sampled_worst_eigenvalue"] = [float(z.real), float(z.imag)]
+    elif scn.control_hold != "zoh":
+        res["sampled_not_applicable"] = f"control_hold: {scn.control_hold} (no zero-order hold)"
+    elif sampled is not None and sampled <= 0:
+        res["sampled_unstable"] = True
+        res["sampled_not_applicable"] = (
+            f"the sampled loop is unstable without delay at dt = {dm.dt:g} s "
+            "(|1 - lambda dt| >= e^(-g dt)): shorten control_step"
+        )
+    else:
+        res["sampled_not_applicable"] = "no crossing found within twice the continuous margin"
+    out["delay_margin"] = res
+
+
+def _tau_star_reason(built, out: dict, kind: str, gamma: float | None) -> str | None:
+    """Why tau* does not apply (its theorem's assumptions fail), or None when it does.
+    ``gamma`` None for Problem 2 (pi / (2 lambda_max), no gamma condition)."""
+    scn = built.scenario
+    if scn.proximity is not None or not built.graphs:
+        return "proximity graph with delay: no theorem of the paper covers it"
+    if kind != "fixed":
+        return "switching with delay: the paper omits this case (end of Section III-C)"
+    g = built.graphs[0]
+    if not g.has_spanning_tree():
+        return "Assumption 4 fails: the graph has no spanning tree"
+    if not g.eigenvalues_distinct_real():
+        lam = g.eigenvalues()
+        scale = 1e-9 * max(1.0, float(np.abs(lam).max()))
+        if np.any(np.abs(lam.imag) > scale):
+            pairs = sorted(
+                {(round(z.real, 4), round(abs(z.imag), 4)) for z in lam if z.imag > scale}
+            )
+            what = "complex eigenvalues " + ", ".join(f"{a:g}+-{b:g}i" for a, b in pairs)
+        else:
+            what = "repeated eigenvalues"
+        return (
+            f"Assumption 4 fails: the Laplacian has {what}; the bound assumes distinct real "
+            "eigenvalues (see delay_margin for this graph)"
+        )
+    if gamma is not None and not 0 < gamma < out["lambda2"]:
+        return (
+            f"gamma = {gamma:g} is not in (0, Re lambda2 = {out['lambda2']:.6g}): "
+            "eq. (31) needs 0 < gamma < lambda2"
+        )
+    return None
+
+
+def _delay_items(built, out: dict, items: list, kind: str, gamma: float | None) -> None:
+    """tau* (where it applies) and the delay-margin check, for a delayed scenario."""
+    scn = built.scenario
+    tau = worst_delay(scn)
+    reason = _tau_star_reason(built, out, kind, gamma)
+    if reason is not None:
+        out["tau_star_not_applicable"] = reason
+    else:
+        lam = out["lambda_max"]
+        if gamma is None:
+            ts, name = tau_star_linear(lam), "tau < tau* = pi / (2 lambda_max) (Theorem 11)"
+            detail = f"tau = {tau}, tau* = {ts:.6g}"
+        else:
+            ts, name = tau_star(gamma, lam), "tau < tau* (eq. 31)"
+            detail = f"tau = {tau}, tau* = {ts:.6g} (lambda_max = {lam:.6g})"
+        out["tau_star"] = ts
+        items.append(_item(name, tau < ts, detail))
+    dm = out.get("delay_margin")
+    if dm is None:
+        return
+    sampled = dm["sampled_s"]
+    bound = sampled if sampled is not None else dm["continuous_s"]
+    re, im = dm["worst_eigenvalue"]
+    detail = f"tau = {tau}, "
+    if sampled is not None:
+        detail += (
+            f"sampled-data margin {sampled:.6g} s at dt = {dm['dt']:g} s (stable up to "
+            f"{dm['sampled_last_stable_s']:.6g} s, unstable from "
+            f"{dm['sampled_first_unstable_s']:.6g} s), "
+        )
+    detail += f"continuous {dm['continuous_s']:.6g} s (worst eigenvalue {re:.4g}{im:+.4g}i)"
+    holds: bool | None = tau < bound and not dm.get("sampled_unstable", False)
+    if dm.get("sampled_unstable"):
+        detail += f"; {dm['sampled_not_applicable']}"
+    elif not built.channel.ideal:
+        holds = None
+        detail += "; the margin is for one delay on every link: per-link delays, jitter and loss "
+        detail += "are not covered"
+    items.append(_item("tau below the delay margin (any digraph, sampled loop)", holds, detail))
 
 
 def _problem1(built, out, items, kind, virtual, delayed):
@@ -161,18 +317,7 @@ def _problem1(built, out, items, kind, virtual, delayed):
             f"eigenvalues of Omega: {np.round(eig, 6).tolist()}",
         )
     )
-    # The sigma-process (11) multiplies q_k by e^{(k-2) gamma t}: float64 rounding of
-    # q_k (relative 2.2e-16 of the state's size R) is amplified past O(1) after
-    # ln(1 / (eps R)) / ((n-2) gamma) seconds. Beyond that the law runs on noise.
-    size = max(1.0, float(np.abs(built.initial).max()) * 4)
-    horizon = float(np.log(1 / (np.finfo(float).eps * size)) / ((built.n - 2) * c.gamma))
-    out["sigma_horizon_s"] = horizon
-    if scn.duration > horizon:
-        out["notes"].append(
-            f"duration {scn.duration} s exceeds the sigma-process' numerical horizon "
-            f"~{horizon:.0f} s: x_k = q_k e^((k-2) gamma t) amplifies float64 rounding of q_k "
-            "towards O(1): the run loses accuracy and may diverge; shorten it or lower gamma"
-        )
+    _horizons(built, out)
     if kind == "fixed" and built.graphs:
         lam2 = out["lambda2"]
         items.append(
@@ -234,23 +379,8 @@ def _problem1(built, out, items, kind, virtual, delayed):
                     f"{a1 * c.beta / (a1 - c.gamma):.4g}, not 0",
                 )
             )
-    if delayed and built.graphs:
-        lam = out["lambda_max"]
-        try:
-            ts = tau_star(c.gamma, lam)
-        except ValueError as exc:
-            ts = None
-            items.append(_item("tau* defined", False, str(exc)))
-        if ts is not None:
-            out["tau_star"] = ts
-            tau = worst_delay(scn)
-            items.append(
-                _item(
-                    "tau < tau* (eq. 31)",
-                    tau < ts,
-                    f"tau = {tau}, tau* = {ts:.6g} (lambda_max = {lam:.6g})",
-                )
-            )
+    if delayed:
+        _delay_items(built, out, items, kind, c.gamma)
     if not (eig.real < 0).all():
         return  # no limit exists (Lemma 4); the failed check above says so
     if built.graphs and kind == "fixed" and built.graphs[0].has_spanning_tree():
@@ -271,6 +401,44 @@ def _problem1(built, out, items, kind, virtual, delayed):
             ).tolist()
 
 
+def _horizons(built, out: dict) -> None:
+    """``sigma_horizon_s`` and, with pose noise, ``sigma_horizon_noise_s`` (s).
+
+    The sigma-process (11) multiplies q_k by e^{(k-2) gamma t}, so an error e in q_n grows
+    to O(1) in x_n, and in the law's command, after
+
+        T = ln(1 / e) / ((n - 2) gamma)
+
+    float64 rounding: e = eps R, R = 4 max |initial state| (scenario units), ~105 s for
+    the paper's robots. Gaussian pose noise of std sigma = ``physics.pose_noise``
+    (scenario units) reaches q3 (n = 3, a rotation of the position error) with the same
+    std, e = sigma: T = ln(1 / sigma) / gamma, 15 s for sigma = 0.01 at gamma = 0.3
+    (tests/test_margins.py: a noisy kinematic run's command error reaches ~1 there).
+    Beyond T the law runs on noise. Pose noise applies in dynamic mode (physics/plant.py).
+    """
+    scn, c = built.scenario, built.scenario.controller
+    rate = (built.n - 2) * c.gamma
+    size = max(1.0, float(np.abs(built.initial).max()) * 4)
+    horizon = float(np.log(1 / (np.finfo(float).eps * size)) / rate)
+    out["sigma_horizon_s"] = horizon
+    if scn.duration > horizon:
+        out["notes"].append(
+            f"duration {scn.duration} s exceeds the sigma-process' numerical horizon "
+            f"~{horizon:.0f} s: x_k = q_k e^((k-2) gamma t) amplifies float64 rounding of q_k "
+            "towards O(1): the run loses accuracy and may diverge; shorten it or lower gamma"
+        )
+    sigma = scn.physics.pose_noise if scn.agents.model == "unicycle" else 0.0
+    if sigma > 0:
+        noisy = float(max(0.0, np.log(1 / sigma)) / rate)
+        out["sigma_horizon_noise_s"] = noisy
+        if scn.duration > noisy:
+            out["notes"].append(
+                f"with physics.pose_noise = {sigma:g} (dynamic mode) the sigma-process' "
+                f"horizon is ~{noisy:.3g} s (ln(1/noise)/((n-2) gamma)), shorter than the "
+                f"duration {scn.duration} s: past it the law runs on the amplified noise"
+            )
+
+
 def _chained0(built) -> np.ndarray:
     if built.scenario.agents.model == "chained":
         return built.initial
@@ -281,18 +449,9 @@ def _chained0(built) -> np.ndarray:
 
 def _problem2(built, out, items, delayed):
     _assumptions_5_6(built, out, items)
-    if delayed and built.graphs:
-        lam = out["lambda_max"]
-        ts = tau_star_linear(lam)
-        out["tau_star"] = ts
-        tau = worst_delay(built.scenario)
-        items.append(
-            _item(
-                "tau < tau* = pi / (2 lambda_max) (Theorem 11)",
-                tau < ts,
-                f"tau = {tau}, tau* = {ts:.6g}",
-            )
-        )
+    if delayed:
+        kind = "fixed" if built.scenario.graph is not None else "switching"
+        _delay_items(built, out, items, kind, None)
 
 
 def _assumptions_5_6(built, out: dict, items: list) -> None:
@@ -341,11 +500,48 @@ def enforce(rep: dict, enabled: bool) -> None:
         )
 
 
+def _positive(x) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and np.isfinite(x) and x > 0
+
+
+def format_margin(rep: dict) -> list[str]:
+    """The delay-bound lines of the report: tau* or why not, the delay margin or why not.
+    Only finite positive numbers are printed as bounds."""
+    lines = []
+    if _positive(rep.get("tau_star")):
+        lines.append(f"tau_star: {rep['tau_star']:.6g}")
+    elif "tau_star_not_applicable" in rep:
+        lines.append(f"tau_star: not applicable: {rep['tau_star_not_applicable']}")
+    dm = rep.get("delay_margin")
+    if dm is not None and _positive(dm.get("continuous_s")):
+        re, im = dm["worst_eigenvalue"]
+        text = f"delay_margin: continuous {dm['continuous_s']:.6g} s"
+        if _positive(dm.get("sampled_s")):
+            text += (
+                f", sampled {dm['sampled_s']:.6g} s at dt = {dm['dt']:g} s (stable up to "
+                f"{dm['sampled_last_stable_s']:.6g} s, unstable from "
+                f"{dm['sampled_first_unstable_s']:.6g} s)"
+            )
+        elif dm.get("sampled_not_applicable"):
+            text += f", sampled: not applicable: {dm['sampled_not_applicable']}"
+        lines.append(text + f"; worst eigenvalue {re:.6g}{im:+.6g}i")
+    elif "delay_margin_not_applicable" in rep:
+        lines.append(f"delay_margin: not applicable: {rep['delay_margin_not_applicable']}")
+    return lines
+
+
 def format_report(rep: dict) -> str:
     lines = [f"theorem: {rep['theorem'] or 'none (beyond the paper)'}"]
-    for key in ("lambda2", "lambda_max", "lambda2_sym", "tau_star"):
+    for key in ("lambda2", "lambda_max", "lambda2_sym"):
         if key in rep:
             lines.append(f"{key}: {rep[key]:.6g}")
+    lines += format_margin(rep)
+    for key, what in (
+        ("sigma_horizon_s", "float64 rounding"),
+        ("sigma_horizon_noise_s", "pose noise"),
+    ):
+        if _positive(rep.get(key)):
+            lines.append(f"{key}: {rep[key]:.4g} ({what})")
     if "c_predicted" in rep:
         lines.append("c_predicted: [" + ", ".join(f"{v:.6g}" for v in rep["c_predicted"]) + "]")
     for a in rep["assumptions"]:

@@ -1,11 +1,16 @@
 """Plots of a finished run: robot paths with the desired formation (like the paper's
-Figs. 4, 5, 8, 10-12) and the error metrics against time on a log scale."""
+Figs. 4, 5, 8, 10-12) and the error metrics against time on a log scale.
+
+Robot (or agent) j is drawn in ``coopsim.constants.robot_colors(m)[j - 1]``, the colour
+it has in the videos."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+
+from coopsim.constants import robot_colors
 
 
 def _pyplot():
@@ -15,6 +20,25 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+# The units of each metric (coopsim.analysis.metrics), for axis labels.
+METRIC_UNITS = {
+    "formation_error": "scenario units",
+    "centroid_error": "scenario units",
+    "heading_spread": "rad",
+    "heading_error": "rad",
+    "disagreement": "chained-state units",
+    "limit_error": "chained-state units",
+    "tracking_error": "chained-state units",
+}
+
+
+def metric_label(name: str, what: str = "") -> str:
+    """``name`` (with ``what`` after it) and its unit, for an axis label."""
+    unit = METRIC_UNITS.get(name)
+    text = f"{name} {what}".strip()
+    return f"{text} ({unit})" if unit else text
 
 
 STYLES = ["-", "x", "--", "-.", ":"]  # the paper: solid, x-mark, dashed, dashdot, point
@@ -31,14 +55,16 @@ def plot_paths(
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 5.6))
     m = poses.shape[1]
+    colors = robot_colors(m)
     every = max(1, len(poses) // 60)
     for j in range(m):
         style = STYLES[j % len(STYLES)]
         xy = poses[:, j, :2]
+        c = colors[j]
         if style == "x":
-            ax.plot(xy[::every, 0], xy[::every, 1], "x", ms=3, label=f"robot {j + 1}")
+            ax.plot(xy[::every, 0], xy[::every, 1], "x", ms=3, color=c, label=f"robot {j + 1}")
         else:
-            ax.plot(xy[:, 0], xy[:, 1], style, lw=1.2, label=f"robot {j + 1}")
+            ax.plot(xy[:, 0], xy[:, 1], style, lw=1.2, color=c, label=f"robot {j + 1}")
         ax.plot(*xy[0], "ko", ms=4)
         ax.plot(*xy[-1], "k^", ms=5)
     if desired_pose is not None:
@@ -66,6 +92,7 @@ def plot_chained(
     n = q.shape[2]
     fig, axes = plt.subplots(n, 1, figsize=(6.4, 1.6 * n + 0.8), sharex=True)
     for i, ax in enumerate(np.atleast_1d(axes)):
+        ax.set_prop_cycle(color=robot_colors(q.shape[1]))
         ax.plot(t, q[:, :, i], lw=1.0)
         if qd is not None:
             ax.plot(t, qd[:, i], "k:", lw=1.0)
@@ -85,8 +112,12 @@ def plot_errors(
     tol: float | None = None,
     other: dict | None = None,
     labels=("", ""),
+    events: list[tuple[float, str]] | None = None,
+    xlabel: str = "t (s)",
 ) -> None:
-    """Each metric against time on a log scale; ``other`` overlays a second run dashed."""
+    """Each metric against time on a log scale; ``other`` overlays a second run dashed;
+    ``events`` (time s, text) are marked by a vertical line, labelled in the legend (a
+    run that diverged: where its line ends), with an x at the end of each line there."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for i, (name, x) in enumerate(named.items()):
@@ -97,9 +128,15 @@ def plot_errors(
             ax.semilogy(
                 t2, np.maximum(x2, 1e-16), "--", color=color, lw=1.0, label=f"{name}{labels[1]}"
             )
+    for t_ev, text in events or ():
+        ax.axvline(t_ev, color="k", lw=1.0, ls="-.", label=text)
+        for line in list(ax.get_lines()):
+            x, y = line.get_xdata(), line.get_ydata()
+            if len(x) and abs(x[-1] - t_ev) <= max(0.05, 0.01 * abs(t_ev)):  # ends there
+                ax.plot(x[-1], y[-1], "x", color=line.get_color(), ms=7, mew=1.5)
     if tol is not None:
         ax.axhline(tol, color="gray", lw=0.8, ls=":", label=f"tolerance {tol:g}")
-    ax.set_xlabel("t (s)")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("error")
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)

@@ -96,19 +96,31 @@ class RobotParams:
 
 
 def import_mjcf():
-    """Import ``dm_control.mjcf`` without letting dm_control probe X11/GLFW.
+    """Import ``dm_control.mjcf``, with dm_control's own rendering disabled.
 
-    dm_control picks an OpenGL backend at import time (and tries GLFW, i.e. X11, when
-    MUJOCO_GL is unset); building MJCF never renders, so a headless default is set, only
-    if the user chose none: EGL, or "disable" on a machine without libEGL, where
-    dm_control would otherwise fail to import at all.
+    dm_control opens the OpenGL backend of MUJOCO_GL when it is imported (GLFW, i.e.
+    X11, when unset; EGL fails there when libEGL has no vendor driver). Building MJCF
+    never renders, and the renderer draws with ``mujoco.Renderer``, not dm_control; so
+    mujoco is imported first, under MUJOCO_GL as the user left it, then dm_control with
+    MUJOCO_GL=disable, then MUJOCO_GL is put back. A machine without a working GL backend
+    still builds worlds and runs dynamic scenarios; only rendering needs one
+    (:func:`coopsim.render.gl.configure` says which packages).
     """
-    if "MUJOCO_GL" not in os.environ:
-        import ctypes.util
+    import sys
 
-        os.environ["MUJOCO_GL"] = "egl" if ctypes.util.find_library("EGL") else "disable"
-    from dm_control import mjcf
+    if "dm_control.mjcf" in sys.modules:
+        return sys.modules["dm_control.mjcf"]
+    import mujoco  # noqa: F401  (reads MUJOCO_GL as the user left it)
 
+    saved = os.environ.get("MUJOCO_GL")
+    os.environ["MUJOCO_GL"] = "disable"
+    try:
+        from dm_control import mjcf
+    finally:
+        if saved is None:
+            del os.environ["MUJOCO_GL"]
+        else:
+            os.environ["MUJOCO_GL"] = saved
     return mjcf
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from coopsim.constants import robot_colors as palette
 from coopsim.errors import ConfigError, RenderError
 
 MAX_TRAIL_GEOMS = 3000  # trail segments over all robots (software rendering budget)
@@ -47,6 +48,7 @@ class SavedRun:
     ref_pose: np.ndarray | None  # (K+1, 3) desired centre pose (tracking runs)
     formation_error: np.ndarray | None  # (K+1,)
     delay: float  # comms.delay, s
+    channel: str  # the comms channel in words: delay, jitter, loss (channel_label)
     scale: float  # metres per scenario unit
     robot: dict  # robot parameter overrides (RobotParams fields)
     edge_sets: list[tuple[np.ndarray, np.ndarray]]  # per graph index: (src, dst) nodes
@@ -117,6 +119,7 @@ def load_run(out_dir: str | Path) -> SavedRun:
             arrays["metric_formation_error"][:k_ok] if "metric_formation_error" in arrays else None
         ),
         delay=float(scn.comms.delay),
+        channel=channel_label(scn.comms),
         scale=float(scn.physics.scale),
         robot=scn.robot.model_dump(exclude={"drive"}, exclude_none=True),
         edge_sets=[g.edge_arrays()[:2] for g in graphs],
@@ -144,32 +147,28 @@ def frame_times(t_end: float, fps: float, speed: float = 1.0) -> np.ndarray:
 
 
 def robot_colors(m: int) -> np.ndarray:
-    """(m, 3) distinct saturated RGB colours in [0, 1]; the first ten are fixed."""
-    base = np.array(
-        [
-            [0.12, 0.47, 0.90],  # blue
-            [0.90, 0.15, 0.15],  # red
-            [0.95, 0.85, 0.10],  # yellow
-            [0.60, 0.25, 0.85],  # purple
-            [0.10, 0.85, 0.85],  # cyan
-            [0.95, 0.40, 0.75],  # pink
-            [0.55, 0.90, 0.10],  # lime
-            [1.00, 0.55, 0.10],  # orange
-            [0.60, 0.40, 0.20],  # brown
-            [0.85, 0.85, 0.85],  # light grey
-        ]
-    )
-    if m <= len(base):
-        return base[:m].copy()
-    hues = (np.arange(m) * 0.618033988749895) % 1.0  # golden-ratio hue spacing
-    return np.array([_hsv(h, 0.85, 0.95) for h in hues])
+    """(m, 3) RGB colours in [0, 1], robot j at row j - 1: the palette of every plot and
+    video (:func:`coopsim.constants.robot_colors`)."""
+    return np.array(palette(m), dtype=float).reshape(m, 3)
 
 
-def _hsv(h: float, s: float, v: float) -> list[float]:
-    i = int(h * 6) % 6
-    f = h * 6 - math.floor(h * 6)
-    p, q, t = v * (1 - s), v * (1 - f * s), v * (1 - (1 - f) * s)
-    return [(v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q)][i]
+def channel_label(comms) -> str:
+    """The comms channel in a few words, for the status line: the delay (and jitter),
+    and the loss model with its mean loss rate: "loss 5%" (Bernoulli) or "bursty loss
+    9.1%" (Gilbert-Elliott: the stationary rate pi_good loss_good + pi_bad loss_bad, with
+    pi_bad = p_gb / (p_gb + p_bg))."""
+    text = f"delay {comms.delay:g} s" if comms.delay > 0 else "no delay"
+    if comms.jitter > 0:
+        text += f" + jitter {comms.jitter:g} s"
+    loss = comms.loss
+    if loss is None:
+        return text
+    if loss.model == "bernoulli":
+        return text + (f" | loss {100 * loss.p:.2g}%" if loss.p > 0 else " | no loss")
+    flow = loss.p_good_to_bad + loss.p_bad_to_good
+    bad = loss.p_good_to_bad / flow if flow > 0 else 0.0
+    rate = (1 - bad) * loss.loss_good + bad * loss.loss_bad
+    return text + f" | bursty loss {100 * rate:.2g}%"
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ class Panel:
             self.run, p.wheel_radius, p.track / 2, TRAIL_SEGMENTS[opts.quality]
         )
         self.text = "text" in opts.overlays
+        self.labels = "labels" in opts.overlays
 
     def close(self) -> None:
         self.scene.close()
@@ -49,6 +50,10 @@ class Panel:
     def draw(self, t: float, camera, out: np.ndarray | None = None) -> np.ndarray:
         fs = self.sampler.at(min(t, self.run.t_end))
         img = self.scene.draw(fs, camera, out=out)
+        if self.labels:
+            colours = self.scene.colors
+            for j, (x, y) in enumerate(self.scene.label_pixels(fs)):
+                rtext.draw_label(img, str(j + 1), x, y, colours[j])
         if self.text:
             rtext.draw_line(img, rtext.status_line(self.run, fs, self.label))
         return img

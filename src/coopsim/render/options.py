@@ -9,7 +9,7 @@ import numpy as np
 from coopsim.errors import ConfigError
 from coopsim.render.camera import CAMERAS
 
-OVERLAYS = ("trails", "formation", "trajectory", "edges", "text")
+OVERLAYS = ("trails", "formation", "trajectory", "edges", "text", "labels")
 QUALITIES = ("preview", "final")
 MAX_SIZE = 4096  # pixels, width or height
 
@@ -45,7 +45,7 @@ def options(
     width, height  pixels
     fps       frames per second; ``speed`` simulated seconds per video second
     camera    "follow" (keeps the group in view) or "top" (fixed, top-down)
-    overlays  any of "trails", "formation", "trajectory", "edges", "text"
+    overlays  any of "trails", "formation", "trajectory", "edges", "text", "labels"
     scale     metres per scenario unit to show the run at (default: the scenario's
               physics.scale, the size dynamic runs simulate; a larger one spreads
               robots that overlap at the physical size, for kinematic runs)

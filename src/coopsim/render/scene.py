@@ -20,6 +20,10 @@ Overlays (``OVERLAYS``), drawn into ``renderer.scene`` after ``update_scene``:
               virtual agent's links start at the desired centre in tracking runs and are
               not drawn otherwise (Problem 1's virtual agent has no position)
   text        drawn on the image afterwards (:mod:`coopsim.render.text`)
+  labels      each robot's number above it, in its colour, drawn on the image afterwards
+              at the pixel :meth:`RunScene.label_pixels` projects it to
+
+Robot j has the colour ``coopsim.constants.robot_colors(m)[j - 1]`` here as in the plots.
 """
 
 from __future__ import annotations
@@ -57,6 +61,8 @@ GRID_STEP = 0.25  # m, doubled until at most GRID_LINES lines per direction
 GRID_LINES = 60
 PATH_SEGMENTS = 400  # the desired trajectory is decimated to this many lines
 EDGE_Z = 0.19  # m: arrows fly just above the robots' lidars
+LABEL_Z = 0.20  # m: the height over the hull's centre that a robot's label stands on
+HULL_X = -0.032  # m: the hull's centre behind the axle midpoint (models/diffdrive/robot.xml)
 EDGE_PX = 3.0  # arrow shaft diameter in pixels (converted to metres at the lookat)
 # MuJoCo (4.0.1) draws an mjGEOM_ARROW half as long as the size mjv_connector sets
 # (tests/test_render.py checks the tip lands on the receiver, so a change shows up).
@@ -181,6 +187,38 @@ class RunScene:
 
     def close(self) -> None:
         self.renderer.close()
+
+    def project(self, xyz: np.ndarray) -> np.ndarray:
+        """Pixels (N, 2) (x right, y down, from the top-left corner) of world points
+        (N, 3) in metres, through the camera of the last :meth:`draw` (MuJoCo's GL
+        camera: position, forward and up vectors, the frustum at the near plane; the
+        horizontal half-extent is the vertical one times the aspect ratio, as mjr_render
+        sets it). Points behind the camera are NaN."""
+        cam = self.renderer.scene.camera[0]  # mono rendering: both eyes are the same
+        pos, fwd, up = (np.asarray(v, dtype=float) for v in (cam.pos, cam.forward, cam.up))
+        right = np.cross(fwd, up)
+        d = np.atleast_2d(xyz) - pos
+        depth = d @ fwd
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scale = np.where(depth > cam.frustum_near, cam.frustum_near / depth, np.nan)
+        half_h = (cam.frustum_top - cam.frustum_bottom) / 2
+        mid_h = (cam.frustum_top + cam.frustum_bottom) / 2
+        half_w = half_h * self.width / self.height
+        xn = (d @ right * scale - cam.frustum_center) / half_w
+        yn = (d @ up * scale - mid_h) / half_h
+        return np.column_stack([(xn + 1) / 2 * self.width, (1 - yn) / 2 * self.height])
+
+    def label_pixels(self, fs: FrameState) -> np.ndarray:
+        """(m, 2) pixels where the robots' labels stand (the bottom centre of each label):
+        over each robot's hull, lifted by the robot's radius on screen so that the label
+        does not cover it. After :meth:`draw` (its camera)."""
+        th = fs.poses[:, 2]
+        xy = fs.poses[:, :2] * self.scale + HULL_X * np.column_stack([np.cos(th), np.sin(th)])
+        centre = np.column_stack([xy, np.full(len(xy), LABEL_Z)])
+        up = np.asarray(self.renderer.scene.camera[0].up, dtype=float)
+        c, top = self.project(centre), self.project(centre + ROBOT_RADIUS * up)
+        lift = np.hypot(*(top - c).T)
+        return c - np.column_stack([np.zeros(len(c)), lift])
 
     # ------------------------------------------------------------------ per frame
     def pose(self, fs: FrameState) -> None:

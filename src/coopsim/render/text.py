@@ -60,16 +60,62 @@ def graph_label(run: SavedRun, fs: FrameState) -> str:
 
 
 def status_line(run: SavedRun, fs: FrameState, label: str | None = None) -> str:
-    """'t =  12.30 s | graph G2 of 2 | delay 0.1 s | formation error 1.23'."""
+    """'t =  12.30 s | graph G2 of 2 | delay 0.1 s | loss 5% | formation error 1.23'
+    (the channel as :func:`coopsim.render.data.channel_label` words it)."""
     parts = [label] if label else []
     parts.append(f"t = {fs.t:6.2f} s")
     parts.append(graph_label(run, fs))
-    parts.append(f"delay {run.delay:g} s" if run.delay > 0 else "no delay")
+    parts.append(run.channel)
     if fs.formation_error is not None:
         parts.append(f"formation error {fs.formation_error:.3g}")
     if run.status not in ("completed", "?") and fs.t >= run.t_end - 1e-9:
         parts.append(run.status)
     return " | ".join(parts)
+
+
+def label_size(height: int) -> int:
+    """Font size of the robots' labels: a little larger than the status line's."""
+    return int(np.clip(round(height / 26), 10, 32))
+
+
+def _blend(frame: np.ndarray, atlas: _Atlas, text: str, x: float, y: int, rgb) -> None:
+    """Glyphs of ``text`` from (x, y) (top left, px) in colour ``rgb`` (0..255 per
+    channel), clipped to the frame."""
+    colour = np.asarray(rgb, dtype=np.float32)
+    height, width = frame.shape[:2]
+    for ch in text:
+        mask, adv = atlas.glyph(ch)
+        x0 = round(x)
+        x += adv
+        if ch == " " or x0 >= width:
+            continue
+        lo_x, lo_y = max(0, -x0), max(0, -y)
+        w = min(mask.shape[1], width - x0)
+        rows = min(mask.shape[0], height - y)
+        if w <= lo_x or rows <= lo_y:
+            continue
+        a = mask[lo_y:rows, lo_x:w, None]
+        region = frame[y + lo_y : y + rows, x0 + lo_x : x0 + w]
+        region[:] = region + (colour - region) * a
+
+
+def draw_label(frame: np.ndarray, text: str, x: float, y: float, rgb) -> np.ndarray:
+    """Draw ``text`` centred horizontally on x with its box's bottom at y (pixels), in
+    colour ``rgb`` (floats in [0, 1]) on a darkened box, in place; a label off the frame
+    (or at NaN) is clipped or not drawn."""
+    if not (np.isfinite(x) and np.isfinite(y)):
+        return frame
+    atlas = _atlas(label_size(frame.shape[0]))
+    w = sum(atlas.glyph(ch)[1] for ch in text)
+    h, pad = atlas.height, max(1, atlas.height // 8)
+    x0, y0 = round(x - w / 2), round(y - pad - h)
+    top, left = max(0, y0 - pad), max(0, x0 - pad)
+    bottom, right = min(frame.shape[0], y0 + h + pad), min(frame.shape[1], round(x0 + w) + pad)
+    if bottom <= top or right <= left:
+        return frame
+    frame[top:bottom, left:right] //= 3  # darken for contrast
+    _blend(frame, atlas, text, x0, y0, np.clip(np.asarray(rgb) * 255.0, 0, 255))
+    return frame
 
 
 def draw_line(frame: np.ndarray, text: str) -> np.ndarray:

@@ -6,9 +6,11 @@ results as they finish (in completion order; the table sorts them by index). The
 initializer argument for the local pool, as one object in Ray's store for Ray. Ray is
 imported only when the Ray backend is entered, so ``import coopsim.sweep`` never needs it.
 
-On an interruption (Ctrl-C in the driver, or the consumer stopping early) the runs not
-yet started are cancelled; local workers ignore SIGINT, so a run in progress finishes in
-the background and is dropped, and Ray tasks are cancelled.
+On an interruption (Ctrl-C or SIGTERM in the driver, or the consumer stopping early) the
+runs not yet started are cancelled and the runs in progress are dropped: local workers
+ignore SIGINT and SIGTERM (the driver handles both) and are killed, Ray tasks are
+cancelled. A local worker that dies (killed, out of memory) ends the sweep with one
+message; the rows already written are kept for ``--resume``.
 """
 
 from __future__ import annotations
@@ -16,8 +18,10 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 
 from coopsim.errors import ConfigError
 
@@ -27,10 +31,24 @@ INSTALL_RAY = "pip install coopsim[ray]  (or: pip install 'ray>=2.9')"
 _JOB = None  # the job of this worker process (local backend)
 
 
-def _init_worker(job) -> None:
+def _init_worker(job, driver_alive) -> None:
     global _JOB
     _JOB = job
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the driver handles Ctrl-C
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # and SIGTERM, sent to the process group
+    threading.Thread(target=_exit_with_driver, args=(driver_alive,), daemon=True).start()
+
+
+def _exit_with_driver(driver_alive) -> None:
+    """End this worker when the driver's process ends (killed by SIGKILL included):
+    ``driver_alive`` is the read end of a pipe only the driver writes to, so it reads
+    EOF then. Without this an orphaned worker waits for work forever, holding the
+    driver's stdout and stderr open."""
+    try:
+        driver_alive.recv()
+    except (EOFError, OSError):
+        pass
+    os._exit(1)
 
 
 def _call(fn: Callable, args: tuple):
@@ -75,11 +93,13 @@ class LocalBackend:
             for args in tasks:
                 yield fn(job, *args)
             return
+        ctx = _context()
+        alive_r, alive_w = ctx.Pipe(duplex=False)  # closed when this process ends
         pool = ProcessPoolExecutor(
             min(self.workers, len(tasks)),
-            mp_context=_context(),
+            mp_context=ctx,
             initializer=_init_worker,
-            initargs=(job,),
+            initargs=(job, alive_r),
         )
         finished = False
         try:
@@ -87,10 +107,25 @@ class LocalBackend:
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for f in done:
-                    yield f.result()
+                    try:
+                        result = f.result()
+                    except BrokenProcessPool:
+                        raise ConfigError(
+                            "--workers",
+                            "a sweep worker process died (killed, or out of memory) during a run",
+                            hint="the rows already in the table are kept: rerun with "
+                            "--resume, with fewer --workers if memory is short",
+                        ) from None
+                    yield result
             finished = True
         finally:
+            workers = list((getattr(pool, "_processes", None) or {}).values())
             pool.shutdown(wait=finished, cancel_futures=True)
+            if not finished:  # their runs are dropped; they ignore SIGINT and SIGTERM
+                for proc in workers:
+                    proc.kill()
+            alive_r.close()
+            alive_w.close()
 
 
 class RayBackend:
@@ -118,6 +153,8 @@ class RayBackend:
             ) from None
         self._ray = ray
         if not ray.is_initialized():
+            if self.address:
+                probe_address(self.address)
             try:
                 if self.address:
                     ray.init(address=self.address)
@@ -175,6 +212,98 @@ class RayBackend:
             if not finished:
                 for ref in pending:
                     ray.cancel(ref, force=True)
+
+
+PROBE_S = 5.0  # s to wait for a Ray cluster's port to answer before giving up
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    """(host, port) of a Ray address (host:port, ray://host:port, auto), or None when it
+    cannot be told here (``auto`` with no cluster recorded: Ray says so at once)."""
+    addr = address.strip()
+    if addr.startswith("ray://"):
+        addr = addr[len("ray://") :]
+    elif addr in ("auto", "local"):
+        try:
+            from ray._private.services import canonicalize_bootstrap_address
+
+            addr = canonicalize_bootstrap_address(addr)
+        except Exception:  # a private helper of Ray: without it, Ray's own error stands
+            return None
+        if not addr:  # no cluster recorded (auto) or a new local one (local)
+            return None
+    host, sep, port = addr.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise ConfigError(
+            "--address",
+            "expected host:port (or ray://host:port, or auto)",
+            value=address,
+            hint="e.g. --address 10.0.0.5:6379; `ray status` on the head node shows it",
+        )
+    return host.strip("[]"), int(port)
+
+
+def probe_address(address: str, timeout: float = PROBE_S) -> None:
+    """ConfigError within about ``timeout`` s unless a Ray cluster answers at ``address``:
+    Ray itself retries a cluster it cannot reach for over a minute, and one that answers
+    as something else for 20 s, printing a warning each second. First the port must
+    accept a TCP connection; then (host:port addresses, not ray:// Ray Client ones) Ray's
+    own GCS client must get the cluster's id from it, once, its warnings silenced."""
+    import socket
+
+    target = _host_port(address)
+    if target is None:
+        return
+    host, port = target
+    hint = (
+        "check the address and that the cluster is up (ray status on its head node), "
+        "or leave --address out for a local instance"
+    )
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except OSError as exc:
+        reason = "no answer" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
+        raise ConfigError(
+            "--address",
+            f"no Ray cluster answers at {host}:{port} ({reason}, waited up to {timeout:g} s)",
+            value=address,
+            hint=hint,
+        ) from None
+    if address.strip().startswith("ray://"):
+        return
+    why = _not_a_gcs(host, port)
+    if why is not None:
+        raise ConfigError(
+            "--address",
+            f"no Ray cluster answers at {host}:{port}: something listens there but it is "
+            f"not a Ray cluster's GCS ({why})",
+            value=address,
+            hint=hint,
+        )
+
+
+def _not_a_gcs(host: str, port: int) -> str | None:
+    """Why the server at host:port is not a Ray GCS, or None if it is (or if this Ray
+    cannot tell: its private GCS client is missing, or the cluster wants a token)."""
+    try:
+        from ray._raylet import GcsClient
+    except ImportError:
+        return None
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)  # the GCS client's own warnings, written in C++
+        try:
+            GcsClient(address=f"[{host}]:{port}" if ":" in host else f"{host}:{port}")
+        except Exception as exc:
+            if "auth" in type(exc).__name__.lower():
+                return None  # it answered: ray.init reports the token problem
+            return f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc) else ''}"
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+    return None
 
 
 def make_backend(name: str, workers: int | None = None, address: str | None = None):

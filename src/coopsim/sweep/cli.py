@@ -11,17 +11,20 @@
                   [--set KEY=VALUE ...] [--duration S]
 
 Exit codes: 0 done (a sweep whose runs diverge is still done: see its table), 2 bad
-input, 130 interrupted (the table keeps the finished runs; continue with --resume).
+input, 130 interrupted (Ctrl-C) or 143 terminated (SIGTERM): the table keeps the finished
+runs (continue with --resume), delay-margin writes the modes that finished.
 Nothing here imports Ray, pyarrow or matplotlib until a command needs it.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
 from coopsim.constants import EXIT_INPUT, EXIT_OK, default_out
+from coopsim.errors import ConfigError
 
 
 def _exec_args(p: argparse.ArgumentParser) -> None:
@@ -87,9 +90,10 @@ def handlers() -> dict:
 
 
 def cmd_sweep(args) -> int:
+    from coopsim.config import parse_scenario
     from coopsim.sweep.backends import make_backend
     from coopsim.sweep.driver import load_sweep, run_sweep
-    from coopsim.sweep.plots import sweep_plots
+    from coopsim.sweep.plots import metric_names, sweep_plots
 
     sweep = load_sweep(
         args.scenario,
@@ -101,8 +105,10 @@ def cmd_sweep(args) -> int:
         args.samples,
         args.seed,
     )
+    scn = parse_scenario(sweep.base_data(), source=sweep.scenario)
+    _check_metric_name(args.metric)
     backend = make_backend(args.backend, args.workers, args.address)
-    out = args.out or default_out(sweep.base_data()["name"], "sweep")
+    out = args.out or default_out(scn.name, "sweep", scn.output.dir)
     print(
         f"sweep {sweep.scenario}: {len(sweep.plan)} runs ({sweep.mode}) on {backend.name} "
         f"with {backend.workers} workers into {out}"
@@ -120,6 +126,13 @@ def cmd_sweep(args) -> int:
         counts[r["status"]] = counts.get(r["status"], 0) + 1
     files = list(res.files)
     if not args.no_plots:
+        names = metric_names(res.rows)
+        if args.metric is not None and res.rows and args.metric not in names:
+            raise ConfigError(
+                "--metric",
+                f"the table {res.files[0]} has no metric {args.metric!r} (no plots written)",
+                hint=f"its metrics: {', '.join(names) or 'none'}",
+            )
         grid_keys = [a.key for a in sweep.plan.axes]
         files += sweep_plots(out, res.rows, grid_keys, args.metric)
     print(
@@ -129,6 +142,16 @@ def cmd_sweep(args) -> int:
     for f in files:
         print(f"  {f}")
     return EXIT_OK
+
+
+def _check_metric_name(metric: str | None) -> None:
+    """A metric name is a word (it becomes part of the plots' file names)."""
+    if metric is not None and not re.fullmatch(r"[A-Za-z0-9_]+", metric):
+        raise ConfigError(
+            "--metric",
+            "must be a metric name such as formation_error or disagreement",
+            value=metric,
+        )
 
 
 def cmd_delay_margin(args) -> int:
@@ -143,16 +166,26 @@ def cmd_delay_margin(args) -> int:
     if args.duration is not None:
         base.append(f"duration={yaml_text(float(args.duration))}")
     scn = parse_scenario(apply_overrides(data, base), source=args.scenario)
+    _check_metric_name(args.metric)
     crit = Criterion(args.metric, args.tol)
     backend = make_backend(args.backend, args.workers, args.address)
-    out = args.out or default_out(scn.name, "delay_margin")
+    out = args.out or default_out(scn.name, "delay_margin", scn.output.dir)
     results = []
-    with backend:
-        for mode in args.mode:
-            job = Job(data, args.scenario, mode, tuple(base))
-            print(f"delay margin of {args.scenario} ({mode}):")
-            r = find_margin(job, backend, lo=args.lo, hi=args.hi, scan=args.scan, crit=crit)
-            results.append(r)
+    try:
+        with backend:
+            for mode in args.mode:
+                job = Job(data, args.scenario, mode, tuple(base))
+                print(f"delay margin of {args.scenario} ({mode}):")
+                r = find_margin(job, backend, lo=args.lo, hi=args.hi, scan=args.scan, crit=crit)
+                results.append(r)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: keep the modes that finished
+        if results:
+            write_margin(out, args.scenario, results, crit, plot=not args.no_plots)
+            done = ", ".join(r["mode"] for r in results)
+            print(f"coopsim delay-margin: interrupted; {done} written to {out}", file=sys.stderr)
+        else:
+            print("coopsim delay-margin: interrupted before a mode finished", file=sys.stderr)
+        raise
     paths = write_margin(out, args.scenario, results, crit, plot=not args.no_plots)
     print(
         f"{'mode':<10} {'theorem':<11} {'tau*':>8} {'stable':>8} {'unstable':>9} "

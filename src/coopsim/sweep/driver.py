@@ -13,7 +13,7 @@ import re
 import shlex
 import sys
 from collections.abc import Callable
-from contextlib import closing
+from contextlib import ExitStack, closing
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -138,8 +138,6 @@ def run_sweep(
             )
         done = table.read()
         check_resume(sweep, out, done, runs)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "sweep.json").write_text(json.dumps(sweep.definition(), indent=2) + "\n")
     finished = {r["index"] for r in done}
     todo = [r for r in runs if r.index not in finished]
     by_index = {r.index: r for r in todo}
@@ -151,12 +149,21 @@ def run_sweep(
         str(out / "runs") if keep_runs else None,
     )
     outcome = SweepOutcome(rows=[], skipped=len(finished))
-    table.open(done)
-    bar = progress_bar(len(runs), unit="run", initial=len(finished))
     failures = sum(r["status"] != "completed" for r in done)
-    write = bar.write if bar is not None else (echo or (lambda s: None))
-    try:
-        with backend, closing(backend.imap(run_task, job, [(r.index, r.sets) for r in todo])) as it:
+    with ExitStack() as stack:
+        stack.enter_context(backend)  # joins (or starts) the cluster before anything is written
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "sweep.json").write_text(json.dumps(sweep.definition(), indent=2) + "\n")
+        table.open(done)
+        stack.callback(table.close)
+        bar = progress_bar(len(runs), unit="run", initial=len(finished))
+        if bar is not None:
+            stack.callback(bar.close)
+        write = bar.write if bar is not None else (echo or (lambda s: None))
+        it = stack.enter_context(
+            closing(backend.imap(run_task, job, [(r.index, r.sets) for r in todo]))
+        )
+        try:
             for res in it:
                 if res["status"] == "interrupted":  # Ctrl-C reached an in-process run
                     raise KeyboardInterrupt
@@ -176,20 +183,16 @@ def run_sweep(
                     write(_row_line(row, sweep.command(run)))
                 if on_row is not None:
                     on_row(row)
-    except KeyboardInterrupt:
-        if bar is not None:
-            bar.close()
-        rows = table.finish()
-        print(
-            f"coopsim sweep: interrupted with {len(rows)} of {len(runs)} runs in "
-            f"{table.path}; continue with --resume",
-            file=sys.stderr,
-        )
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-        table.close()
+        except KeyboardInterrupt:
+            if bar is not None:
+                bar.close()
+            rows = table.finish()
+            print(
+                f"coopsim sweep: interrupted with {len(rows)} of {len(runs)} runs in "
+                f"{table.path}; continue with --resume",
+                file=sys.stderr,
+            )
+            raise
     outcome.rows = table.finish()
     outcome.files = [table.path]
     if table.path.with_suffix(".parquet").exists():

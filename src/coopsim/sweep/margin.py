@@ -1,5 +1,9 @@
 """The delay margin: the empirical stability boundary in the communication delay,
-beside the theoretical bound tau* (eq. 31 for Problem 1, pi/(2 lambda_max) for Problem 2).
+beside the theoretical bound tau* (eq. 31 for Problem 1, pi/(2 lambda_max) for Problem 2)
+where its theorem applies, and beside the predicted margins of any fixed digraph
+(``theory["delay_margin"]``, :mod:`coopsim.model.margins`): the continuous-time one and
+the sampled-data one of the loop the simulator runs, which the boundary should match to
+the step.
 
 A delay is a whole number of control steps (comms.delay is validated so), so the search
 is over integers: between a stable delay ``lo`` and an unstable ``hi`` it narrows the
@@ -21,7 +25,9 @@ tenth of the run and E_mid = max e over the tenth that ends at T/2:
   characteristic root of the delayed loop is in the right half plane and its
   oscillation (omega ~ lambda_max, a period of ~2 s) grows exponentially: once it
   dominates, the envelope grows. A maximum over a window of several periods is
-  not fooled by the oscillation's phase, as a point value at T/2 would be.
+  not fooled by the oscillation's phase, as a point value at T/2 would be. The window
+  must also cover any period the reference imposes (Problem 2 with a periodic w1): with
+  windows shorter than it, the modulation can make a stable delay read as growing.
 - or E_end <= tol: converged. A converged run sits at a floor (the O(dt) offset of the
   sampled loop, or float64 rounding amplified by the sigma-process, e^{(k-2) gamma t}),
   which may creep up without being a delay instability (theorem6_virtual_delay at
@@ -154,17 +160,30 @@ def find_margin(
     Returns the result (``last_stable``, ``first_unstable``, ``boundary`` in seconds,
     ``tau_star`` and their ratio, every probe). Where ``lo`` is not stable or ``hi``
     not unstable, ``error`` says so and the boundary is None (the probes are kept).
-    A scenario without tau* (switching, proximity: beyond the paper) needs ``hi``.
+    The default ``hi`` is 2 tau*, else twice the predicted continuous margin; a scenario
+    with neither (switching, proximity: beyond the paper) needs ``hi``. Where tau* does not
+    apply, ``tau_star`` is None and ``tau_star_not_applicable`` says why; ``predicted_*``
+    and ``boundary_over_*`` put the boundary beside the predicted margins.
     Raises ConfigError for bad bounds and for a run that fails outright."""
     scn = scenario_of(job, [])
     dt = scn.control_step
     th = _theory(job, dt)
     tau_star = th.get("tau_star")
+    dm = th.get("delay_margin") or {}
+    cont, samp = dm.get("continuous_s"), dm.get("sampled_s")
     lo_k = steps_of(lo, dt, "--lo")
+    if echo:
+        echo(_prediction_text(th))
     if hi is None:
-        if tau_star is None:
-            raise ConfigError("--hi", "no tau* for this scenario to start from; give --hi")
-        hi_k = math.ceil(2 * tau_star / dt)
+        start = tau_star or cont
+        if not start:
+            why = th.get("tau_star_not_applicable") or th.get("delay_margin_not_applicable")
+            raise ConfigError(
+                "--hi",
+                "neither tau* nor a predicted delay margin to start from; give --hi",
+                hint=why or "",
+            )
+        hi_k = math.ceil(2 * start / dt)
     else:
         hi_k = steps_of(hi, dt, "--hi")
     if hi_k <= lo_k:
@@ -196,6 +215,10 @@ def find_margin(
         "mode": job.mode,
         "theorem": hi_row.get("theorem"),
         "tau_star": tau_star,
+        "tau_star_not_applicable": th.get("tau_star_not_applicable"),
+        "predicted_continuous": cont,
+        "predicted_sampled": samp,
+        "delay_margin": dm or None,
         "lambda_max": th.get("lambda_max"),
         "control_step": dt,
         "duration": scn.duration,
@@ -227,7 +250,19 @@ def find_margin(
     if tau_star:
         out["boundary_over_tau_star"] = boundary / tau_star
         out["relative_error"] = (boundary - tau_star) / tau_star
+    if cont:
+        out["boundary_over_continuous"] = boundary / cont
+    if samp:
+        out["boundary_over_sampled"] = boundary / samp
     return out
+
+
+def _prediction_text(th: dict) -> str:
+    """One line: tau* (or why it does not apply) and the predicted margins."""
+    from coopsim.theory import format_margin
+
+    lines = format_margin(th) or ["no delay bound predicted for this scenario"]
+    return "  predicted: " + "; ".join(lines)
 
 
 def _command(job: Job, probe: dict) -> str:
@@ -268,11 +303,16 @@ SUMMARY_COLUMNS = [
     "mode",
     "theorem",
     "tau_star",
+    "predicted_continuous",
+    "predicted_sampled",
     "last_stable",
     "first_unstable",
     "boundary",
     "boundary_over_tau_star",
     "relative_error",
+    "boundary_over_continuous",
+    "boundary_over_sampled",
+    "tau_star_not_applicable",
     "control_step",
     "duration",
     "metric",
@@ -331,7 +371,9 @@ def write_margin(out, scenario: str, results: list[dict], crit: Criterion, plot:
 
 
 def plot_margin(path, results: list[dict], title: str) -> None:
-    """Final error against delay: stable o, unstable x, tau* dashed, bracket shaded."""
+    """Final error against delay: stable o, unstable x, bracket shaded; tau* dashed where
+    its theorem applies (else the title says it does not), the predicted continuous margin
+    dotted and the sampled-data one dash-dotted."""
     from coopsim.analysis.plots import _pyplot
 
     plt = _pyplot()
@@ -347,16 +389,24 @@ def plot_margin(path, results: list[dict], title: str) -> None:
         ax.plot(d[~ok], f[~ok], "x", color=color, ms=6, label=f"{r['mode']}: unstable")
         if r["boundary"] is not None:
             ax.axvspan(r["last_stable"], r["first_unstable"], color=color, alpha=0.15)
-        if r.get("tau_star"):
-            ax.axvline(r["tau_star"], color="k", ls="--", lw=1)
-    ts = next((r["tau_star"] for r in results if r.get("tau_star")), None)
-    if ts:
-        ax.text(ts, 0.02, f" tau* = {ts:.4g} s", transform=ax.get_xaxis_transform(), va="bottom")
+    first = results[0] if results else {}
+    lines = (
+        ("tau_star", "--", "tau* = {:.4g} s"),
+        ("predicted_continuous", ":", "continuous margin {:.4g} s"),
+        ("predicted_sampled", "-.", "sampled-data margin {:.4g} s"),
+    )
+    for key, style, text in lines:
+        v = first.get(key)
+        if isinstance(v, int | float) and math.isfinite(v) and v > 0:
+            ax.axvline(v, color="k", ls=style, lw=1, label=text.format(v))
     ax.set_yscale("log")
     ax.set_xlabel("delay tau (s)")
     metric = results[0]["metric"] if results else "error"
     ax.set_ylabel(f"{metric} at the end of the run")
-    ax.set_title(f"{title}: delay margin")
+    head = f"{title}: delay margin"
+    if first.get("tau_star_not_applicable"):
+        head += f"\ntau* not applicable: {first['tau_star_not_applicable'].split(':')[0]}"
+    ax.set_title(head, fontsize=9)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()

@@ -1,7 +1,10 @@
 """Plots of a sweep's table (matplotlib, Agg): a metric against one swept parameter
 (mean and spread over the random draws, one line per combination of the other grid
 axes), a heat map over two, a histogram for a random-only sweep. Runs that did not
-complete are marked with a red x at the top of the plot (or in the heat-map cell)."""
+complete are marked with a red x at the top of the plot (or in the heat-map cell).
+Against ``comms.delay``, tau* is drawn where the table gives one value for every run
+(its theorem applies); where the runs are under a delay theorem but have no tau*, the
+plot says tau* does not apply (theory["tau_star_not_applicable"])."""
 
 from __future__ import annotations
 
@@ -11,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from coopsim.analysis.plots import _pyplot
+from coopsim.analysis.plots import _pyplot, metric_label
+from coopsim.config import key_label
 
 PREFERRED = ("tracking_error", "formation_error", "disagreement")
 MAX_LINES = 8
@@ -52,6 +56,26 @@ def _log_axis(values: np.ndarray) -> bool:
     return v.size > 0 and bool((v > 0).all()) and v.max() / v.min() > 10
 
 
+DELAY_KEY = "comms.delay"
+DELAY_THEOREMS = ("Theorem 5", "Theorem 6", "Theorem 11", "Theorem 12")
+
+
+def tau_star_of(rows: list[dict]) -> tuple[float | None, bool]:
+    """(tau*, not_applicable): tau* when every run reports the same finite positive value;
+    not_applicable when some run is under a delay theorem but reports none."""
+    vals = [_value(r.get("tau_star")) for r in rows]
+    nums = [
+        float(v) if isinstance(v, int | float) and not isinstance(v, bool) else None for v in vals
+    ]
+    one = None
+    if nums and all(x is not None for x in nums) and len(set(nums)) == 1:
+        one = nums[0] if np.isfinite(nums[0]) and nums[0] > 0 else None
+    missing = any(
+        r.get("theorem") in DELAY_THEOREMS and x is None for r, x in zip(rows, nums, strict=True)
+    )
+    return one, missing
+
+
 def plot_vs_param(path: Path, rows: list[dict], key: str, metric: str, others: list[str]) -> None:
     """``metric`` final against ``key``; one line per combination of ``others``."""
     plt = _pyplot()
@@ -89,8 +113,8 @@ def plot_vs_param(path: Path, rows: list[dict], key: str, metric: str, others: l
             )
     if _log_axis(np.array(allv)):
         ax.set_yscale("log")
-    ax.set_xlabel(key)
-    ax.set_ylabel(f"{metric} at the end")
+    ax.set_xlabel(key_label(key))
+    ax.set_ylabel(metric_label(metric, "at the end"))
     ax.set_title(f"{metric}: mean over runs, band min..max")
     ax.grid(True, alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
@@ -125,10 +149,10 @@ def plot_heatmap(path: Path, rows: list[dict], kx: str, ky: str, metric: str) ->
     step_x, step_y = max(1, len(xs) // 10), max(1, len(ys) // 10)
     ax.set_xticks(range(0, len(xs), step_x), [f"{x:.4g}" for x in xs[::step_x]])
     ax.set_yticks(range(0, len(ys), step_y), [f"{y:.4g}" for y in ys[::step_y]])
-    ax.set_xlabel(kx)
-    ax.set_ylabel(ky)
+    ax.set_xlabel(key_label(kx))
+    ax.set_ylabel(key_label(ky))
     ax.set_title(f"{metric} at the end (mean); x: a run diverged or failed")
-    fig.colorbar(im, ax=ax)
+    fig.colorbar(im, ax=ax, label=metric_label(metric, "at the end"))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -146,7 +170,7 @@ def plot_hist(path: Path, rows: list[dict], metric: str) -> None:
         else:
             bins = 30
         ax.hist(ok, bins=bins)
-    ax.set_xlabel(f"{metric} at the end")
+    ax.set_xlabel(metric_label(metric, "at the end"))
     ax.set_ylabel("runs")
     ax.set_title(f"{ok.size} completed, {v.size - ok.size} diverged or failed")
     fig.tight_layout()

@@ -23,22 +23,18 @@ not masked by different initial conditions). Each run's values are written as
 
 from __future__ import annotations
 
-import difflib
-import functools
 import itertools
 import math
 import re
-import types
-import typing
 from dataclasses import dataclass
 from decimal import ROUND_CEILING, Decimal, InvalidOperation
 from typing import Any
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ValidationError
+from pydantic import ValidationError
 
-from coopsim.config import DistributionSpec, Scenario
+from coopsim.config import DistributionSpec, did_you_mean, schema_keys, yaml_load
 from coopsim.errors import ConfigError
 
 MAX_AXIS = 100_000
@@ -143,43 +139,6 @@ def set_string(key: str, value: Any) -> str:
 # --- dotted keys against the schema -----------------------------------------------------
 
 
-def _models_in(annotation) -> list[type[BaseModel]]:
-    """BaseModel classes inside an annotation (through Optional, unions, Annotated)."""
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return [annotation]
-    origin = typing.get_origin(annotation)
-    if origin in (list, dict, tuple, set):
-        return []
-    out = []
-    if origin in (typing.Union, types.UnionType, typing.Annotated):
-        for arg in typing.get_args(annotation):
-            out += _models_in(arg)
-    return out
-
-
-def _is_mapping(annotation) -> bool:
-    if typing.get_origin(annotation) is dict:
-        return True
-    return any(_is_mapping(a) for a in typing.get_args(annotation))
-
-
-@functools.lru_cache(maxsize=1)
-def schema_keys() -> dict[str, str]:
-    """Every dotted key the schema has: {key: "section" | "mapping" | "value"}."""
-    out: dict[str, str] = {}
-
-    def walk(model: type[BaseModel], prefix: str) -> None:
-        for name, f in model.model_fields.items():
-            key = prefix + (f.alias or name)
-            subs = _models_in(f.annotation)
-            out[key] = "section" if subs else "mapping" if _is_mapping(f.annotation) else "value"
-            for sub in subs:
-                walk(sub, key + ".")
-
-    walk(Scenario, "")
-    return out
-
-
 def resolve_key(key: str, where: str) -> str:
     """A dotted scenario key, checked against the schema; a key without dots may name a
     field by its last part when that is unique (``gamma`` -> ``controller.gamma``)."""
@@ -202,10 +161,7 @@ def resolve_key(key: str, where: str) -> str:
             raise ConfigError(
                 where, f"key {key!r} is ambiguous", hint="use one of " + ", ".join(found)
             )
-    known = [k for k in keys if k.count(".") == key.count(".")]
-    close = difflib.get_close_matches(key, known, n=3)
-    hint = f"did you mean {' or '.join(close)}?" if close else "see Scenario in coopsim/config.py"
-    raise ConfigError(where, f"unknown scenario key {key!r}", hint=hint)
+    raise ConfigError(where, f"unknown scenario key {key!r}", hint=did_you_mean(tuple(parts)))
 
 
 # --- --param ----------------------------------------------------------------------------
@@ -277,15 +233,9 @@ def _item(text: str, where: str):
             where, "empty item in the value list", hint="items are separated by commas"
         )
     try:
-        value = yaml.safe_load(text)
+        return yaml_load(text, where)  # reads 1e-3 as a number, as --set does
     except yaml.YAMLError as exc:
         raise ConfigError(where, f"item {text!r} is not valid YAML: {exc}") from None
-    if isinstance(value, str):  # YAML 1.1 reads 1e-3 as a string; the user meant a number
-        try:
-            return float(value)
-        except ValueError:
-            pass
-    return value
 
 
 def parse_param(text: str) -> Axis:
@@ -322,10 +272,10 @@ def parse_random(text: str, declared: dict[str, DistributionSpec]) -> RandomKey:
     m = _CALL.match(spec)
     try:
         if m:
-            args = yaml.safe_load("[" + m.group(2) + "]")
+            args = yaml_load("[" + m.group(2) + "]", where)
             data = _call_args(m.group(1), args, where)
         else:
-            data = yaml.safe_load(spec)
+            data = yaml_load(spec, where)
             if not isinstance(data, dict):
                 raise ConfigError(
                     where,
@@ -430,6 +380,7 @@ def make_plan(
 ) -> Plan:
     """Parse the --param / --random texts; ``samples`` without --random draws every key
     the scenario declares."""
+    declared = {resolve_key(k, f"sweep.random.{k}"): d for k, d in declared.items()}
     axes = tuple(parse_param(p) for p in params)
     rks = tuple(parse_random(r, declared) for r in randoms)
     if samples is not None and samples < 1:

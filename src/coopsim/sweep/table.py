@@ -77,7 +77,8 @@ class ResultsTable:
         """The rows on disk, decoded (numbers as floats, swept values as their text)."""
         if not self.exists():
             return []
-        text = self.path.read_text()
+        with self.path.open(newline="") as f:  # as csv wants: a cell's own \r is kept
+            text = f.read()
         if not text.endswith("\n"):  # killed while writing a line: drop the partial row
             text = text[: text.rfind("\n") + 1]
         reader = csv.DictReader(io.StringIO(text))
