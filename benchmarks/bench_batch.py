@@ -37,7 +37,9 @@ def scenarios(n: int, duration: float = 10.0):
     delays = [round(0.01 * (i % 35), 2) for i in range(n)]
     return [
         parse_scenario(
-            apply_overrides(data, [f"duration={duration}", f"comms.delay={d}", "checks.enforce=false"])
+            apply_overrides(
+                data, [f"duration={duration}", f"comms.delay={d}", "checks.enforce=false"]
+            )
         )
         for d in delays
     ], delays
@@ -104,9 +106,12 @@ def main() -> None:
     for s in scns:
         run_scenario(s)
     one = n_one / (time.perf_counter() - t0)
-    print(f"machine: {os.cpu_count()} cores, python {sys.version.split()[0]}, numpy {np.__version__}")
+    print(
+        f"machine: {os.cpu_count()} cores, python {sys.version.split()[0]}, numpy {np.__version__}"
+    )
     print(f"one-by-one (run_scenario): {one:8.1f} runs/s")
-    print(f"{'B':>6} {'batched runs/s':>15} {'x one-by-one':>13} {'reference runs/s':>17} {'batched/ref':>12}")
+    head = ("B", "batched runs/s", "x one-by-one", "reference runs/s", "batched/ref")
+    print(" ".join(f"{h:>{w}}" for h, w in zip(head, (6, 15, 13, 17, 12), strict=True)))
     for B in sizes:
         scns, delays = scenarios(B)
         t0 = time.perf_counter()

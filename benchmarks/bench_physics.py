@@ -179,8 +179,9 @@ def wheel_layer(args) -> None:
         qp = 1e6 * (sf.get("solve_time_total_s") or 0.0) / max(ticks, 1)
         best /= max(ticks, 1)
         ratio[m], per_robot[m] = best / off, 1e6 * best / m
-        print(f"{m:>4} {1e6 * off:>8.0f} {1e6 * best:>8.0f} {ratio[m]:>6.2f} {per_robot[m]:>12.1f} "
-              f"{qp:>10.1f} {sf.get('changed_fraction', 0):>8.3f} {summary['status']:>10}")  # fmt: skip
+        changed, status = sf.get("changed_fraction", 0), summary["status"]
+        print(f"{m:>4} {1e6 * off:>8.0f} {1e6 * best:>8.0f} {ratio[m]:>6.2f} "
+              f"{per_robot[m]:>12.1f} {qp:>10.1f} {changed:>8.3f} {status:>10}")  # fmt: skip
     for m, target in ((5, 1.5), (50, 1.2)):
         if m in ratio:
             print(f"target on/off <= {target} at m={m}: {ratio[m]:.2f} "

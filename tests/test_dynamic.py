@@ -50,9 +50,7 @@ def test_kinematic_limit_fast_stiff_wheels_follow_the_kinematic_trajectory():
         robot="{wheel_speed_limit: 60, friction: 2.0}",
     )
     kin = run_scenario(scenario("paper/fig10_virtual_tracking.yaml", **sets))
-    dyn = run_scenario(
-        scenario("paper/fig10_virtual_tracking.yaml", **sets, **RAW), mode="dynamic"
-    )
+    dyn = run_scenario(scenario("paper/fig10_virtual_tracking.yaml", **sets, **RAW), mode="dynamic")
     assert dyn.summary["status"] == "completed"
     dev = np.hypot(*(kin.arrays["state"][..., :2] - dyn.arrays["state"][..., :2]).T)
     after = kin.arrays["t"] >= 1.0

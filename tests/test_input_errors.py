@@ -98,3 +98,32 @@ def test_theorem4_fixed_virtual_agent_needs_alpha1_above_gamma(capsys):
     f = str(SCENARIOS / "theorem4_switching_virtual.yaml")
     assert main(["check", f, "--set", "virtual_agent.weight=0.1"]) == 2
     assert "[FAIL] alpha1 = virtual_agent.weight > gamma" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("rel", "sets", "expected"),
+    [  # found by the property-based tests: each was a traceback
+        ("chained_n5_theorem2.yaml", ["controller.beta=2.5e271"], "controller.beta"),
+        ("chained_n5_theorem2.yaml", ["controller.beta=-3.7e-204"], "controller.beta"),
+        ("paper/fig11_tracking_delay.yaml", ["controller.alpha=[7.8e269]"], "controller.alpha"),
+        ("paper/fig10_virtual_tracking.yaml", ["reference.v1d=1e300"], "reference"),
+    ],
+)
+def test_extreme_numbers_are_clear_errors(capsys, rel, sets, expected):
+    assert_cli_error(capsys, ["check", str(SCENARIOS / rel)], sets, expected)
+
+
+def test_a_tiny_control_step_does_not_hang_the_margin_search(capsys):
+    """The sampled-data margin is searched over whole-step delays; at 1e-6 s steps that
+    would be 10^5+ polynomials: beyond MAX_SAMPLED_STEPS it is not computed."""
+    import time
+
+    from coopsim.cli import main
+
+    t0 = time.perf_counter()
+    code = main(
+        ["check", str(SCENARIOS / "paper" / "fig05_delay.yaml"), "--set", "control_step=1e-5",
+         "--set", "comms.delay=0.1", "--set", "duration=1"]
+    )  # fmt: skip
+    assert code in (0, 2) and time.perf_counter() - t0 < 30
+    assert "Traceback" not in capsys.readouterr().err

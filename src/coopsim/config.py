@@ -336,10 +336,11 @@ class GovernorSpec(_Model):
 class SafetySpec(_Model):
     """The collision-avoidance safety filter (control barrier functions on a point of each
     robot, solved as a QP; docs/PHYSICS.md). ``enabled`` null: on in dynamic mode when
-    robots can collide (physics.collide_robots), off otherwise. ``distance`` (m) between two robots' safety points, default from the
-    robot's footprint; ``gain`` k (1/s) of dh/dt >= -k h; ``neighbourhood`` (m) the
-    distance within which a pair gets a constraint (default: 4 distance); ``arena``
-    [x_min, x_max, y_min, y_max] walls in scenario units, or null for none."""
+    robots can collide (physics.collide_robots), off otherwise. ``distance`` (m) between
+    two robots' safety points, default from the robot's footprint; ``gain`` k (1/s) of
+    dh/dt >= -k h; ``neighbourhood`` (m) the distance within which a pair gets a
+    constraint (default: 4 distance); ``arena`` [x_min, x_max, y_min, y_max] walls in
+    scenario units, or null for none."""
 
     enabled: bool | None = None
     distance: PositiveFloat | None = None

@@ -119,8 +119,10 @@ class Simulation:
         if self._user is not None:
             from coopsim.model.chained import poses_to_chained
 
-            q0 = built.initial if built.offsets is None else poses_to_chained(
-                built.initial, built.offsets
+            q0 = (
+                built.initial
+                if built.offsets is None
+                else poses_to_chained(built.initial, built.offsets)
             )
             check_controller(self._user, q0, virtual=built.virtual is not None)
         parts = parts_of([built], self.mode, seeds=[seed], controller=self._user)

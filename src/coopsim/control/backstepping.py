@@ -285,6 +285,9 @@ def _check_n(n) -> int:
     return int(n)
 
 
+ALPHA_MAX = 1e12  # beyond this the maps' polynomials (powers of alpha) overflow float64
+
+
 def _check_alpha(alpha, n: int, field: str) -> np.ndarray:
     try:
         arr = np.asarray(alpha, dtype=float)
@@ -292,6 +295,14 @@ def _check_alpha(alpha, n: int, field: str) -> np.ndarray:
         raise ConfigError(field, "must be a number or a list of numbers", value=alpha) from None
     if arr.ndim == 0:  # one number for every alpha_i; a list must have n - 2 entries
         arr = np.full(n - 2, float(arr))
+    if arr.shape == (n - 2,) and np.isfinite(arr).all() and (arr > ALPHA_MAX).any():
+        raise ConfigError(
+            field,
+            f"gains above {ALPHA_MAX:g} overflow the backstepping maps (polynomials in alpha "
+            f"of degree up to {n - 2})",
+            value=arr.tolist(),
+            hint="the paper's gains are of order 1; Fig. 10 uses alpha_3 = 5",
+        )
     if arr.shape != (n - 2,) or not np.isfinite(arr).all() or (arr <= 0).any():
         raise ConfigError(
             field,

@@ -347,6 +347,9 @@ def delay_margin(
     return _delay_margin(tuple(modes), float(shift), dt, kappa, bool(sampled))
 
 
+MAX_SAMPLED_STEPS = 20_000  # the sampled margin is searched over whole-step delays up to this
+
+
 @lru_cache(maxsize=256)
 def _delay_margin(modes, shift, dt, kappa, sampled) -> DelayMargin:
     cont = []
@@ -360,6 +363,8 @@ def _delay_margin(modes, shift, dt, kappa, sampled) -> DelayMargin:
         h = dt / kappa
         rho = math.exp(-shift * h)
         cap = math.ceil(2.0 * kappa * tau_c / dt) + 8
+        if cap > MAX_SAMPLED_STEPS:  # a control step far below the margin: the ZOH's
+            cont = []  # shift (dt/2) is negligible there, and the search would not end
         for tau_l, _, lam in cont:  # ascending continuous margin; stop past the best so far
             limit = cap if best is None else math.floor(best)
             if kappa * tau_l / dt > 2 * limit + 8:

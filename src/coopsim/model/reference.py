@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ast
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -273,11 +274,16 @@ def _integrate(rhs, y0: np.ndarray, t: np.ndarray, field: str) -> np.ndarray:
             raise ConfigError(field, f"the reference is not finite at t = {s:.6g} s")
         return out
 
-    sol = solve_ivp(checked, (t[0], t[-1]), y0, method="DOP853", t_eval=t, rtol=1e-10, atol=1e-12)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # reported below as one error
+        sol = solve_ivp(
+            checked, (t[0], t[-1]), y0, method="DOP853", t_eval=t, rtol=1e-10, atol=1e-12
+        )
     if sol.status != 0 or not np.isfinite(sol.y).all():
+        reached = sol.t[-1] if len(sol.t) else t[0]
         raise ConfigError(
             field,
-            f"integrating the reference failed after t = {sol.t[-1]:.6g} s: {sol.message}",
+            f"integrating the reference failed after t = {reached:.6g} s: {sol.message}",
             hint="check that the inputs stay finite and moderate over the horizon",
         )
     return sol.y.T

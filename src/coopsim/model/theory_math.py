@@ -112,8 +112,21 @@ def mu_from_eigenvalues(gamma: float, beta: float, eigenvalues, n: int) -> np.nd
             "complex eigenvalues must come in conjugate pairs (Ω is real)",
             value=lam.tolist(),
         )
-    base, m = _char_poly_parts(gamma, beta, n - 2)
-    return np.linalg.solve(m, base - target.real[1:])
+    with np.errstate(all="raise"):
+        try:
+            base, m = _char_poly_parts(gamma, beta, n - 2)
+            mu = np.linalg.solve(m, base - target.real[1:])
+        except (FloatingPointError, OverflowError, np.linalg.LinAlgError):
+            mu = None
+    if mu is None or not np.isfinite(mu).all():
+        raise ConfigError(
+            "controller.beta",
+            f"mu cannot be placed from these eigenvalues with beta = {beta:g}, gamma = "
+            f"{gamma:g}: the linear system of Remark 5 (powers of beta up to beta^{n - 2}) "
+            "overflows or is singular in float64",
+            hint="use a beta of moderate size (the paper takes beta = 1)",
+        )
+    return mu
 
 
 def _x_limits(q0, w, gamma, beta, mu):
