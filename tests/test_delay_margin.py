@@ -75,9 +75,19 @@ def test_delay_margin_of_the_probe_is_tau_star(tmp_path):
 
 def test_bisection_alone_finds_the_same_boundary():
     with LocalBackend(1) as backend:
-        r = find_margin(probe_job(), backend, lo=0.3, hi=0.4, echo=None)
+        r = find_margin(probe_job(), backend, lo=0.3, hi=0.4, echo=None, per_round=1)
     assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
     assert r["runs"] <= 2 + math.ceil(math.log2(10))
+
+
+def test_batched_rounds_find_the_same_boundary_in_one_round():
+    """By default a kinematic round runs 16 delays as one batch: the 10-step bracket is
+    settled in a single round (its 9 interior delays), to the same boundary."""
+    lines = []
+    with LocalBackend(1) as backend:
+        r = find_margin(probe_job(), backend, lo=0.3, hi=0.4, echo=lines.append)
+    assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
+    assert r["runs"] == 11  # lo, hi, then all 9 in one batch
 
 
 def test_bounds_that_do_not_bracket_are_reported():

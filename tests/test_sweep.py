@@ -242,7 +242,7 @@ def test_resume_refuses_a_changed_sweep(tmp_path):
 
 def test_ctrl_c_keeps_finished_rows_and_resume_completes(tmp_path):
     out = tmp_path / "sw"
-    opts = "--duration 40 --quiet --param comms.delay=0:0.15:0.01 --workers 2 --no-plots"
+    opts = "--duration 40 --quiet --param comms.delay=0:0.15:0.01 --workers 2 --no-plots --batch 1"
     cmd = [sys.executable, "-m", "coopsim", "sweep", FIG05, *opts.split(), "--out", str(out)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     csv = out / "results.csv"
@@ -352,3 +352,15 @@ def test_cli_writes_plots(tmp_path, capsys):
         "formation_error_vs_controller.gamma.png",
     ]
     assert "4 runs in the table (4 run now, 0 resumed): 4 completed" in capsys.readouterr().out
+
+
+def test_batched_sweep_rows_equal_one_run_per_loop(tmp_path):
+    """The default sweep runs its chunk as vectorised batches; every row (numbers, status,
+    errors: beta = 0 is a bad run) equals the row of the same run in a loop of its own."""
+    sweep = grid_sweep(params=("comms.delay=0:0.3:0.05", "controller.beta=1.0,0"))
+    one = run_sweep(sweep, tmp_path / "one", LocalBackend(1), echo=None, batch=1)
+    many = run_sweep(sweep, tmp_path / "many", LocalBackend(2), echo=None)
+    assert without_wall(one.rows) == without_wall(many.rows)
+    assert {r["status"] for r in many.rows} == {"completed", "error"}
+    with pytest.raises(ConfigError, match="--batch"):
+        run_sweep(sweep, tmp_path / "bad", LocalBackend(1), echo=None, batch=0)

@@ -30,7 +30,7 @@ from coopsim.sweep.spec import (
     yaml_text,
 )
 from coopsim.sweep.table import ResultsTable
-from coopsim.sweep.task import Job, run_task
+from coopsim.sweep.task import Job, run_task, run_tasks
 
 __all__ = [
     "Axis",
@@ -53,6 +53,7 @@ __all__ = [
     "plan_runs",
     "run_sweep",
     "run_task",
+    "run_tasks",
     "write_margin",
     "yaml_text",
 ]

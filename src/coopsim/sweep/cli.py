@@ -29,6 +29,12 @@ from coopsim.errors import ConfigError
 
 def _exec_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, help="parallel runs (default: os.cpu_count())")
+    p.add_argument(
+        "--batch",
+        type=int,
+        help="runs per vectorised loop (default 256 kinematic, 16 dynamic; 1: one run per "
+        "loop); delay-margin: delays per worker and round (default 16 kinematic, 1 dynamic)",
+    )
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--address", help="Ray cluster to join (auto: this machine's)")
     p.add_argument("--metric", help="error metric to plot / judge (default: by problem)")
@@ -120,6 +126,7 @@ def cmd_sweep(args) -> int:
         resume=args.resume,
         keep_runs=args.keep_runs,
         echo=None if args.quiet else print,
+        batch=args.batch,
     )
     counts: dict[str, int] = {}
     for r in res.rows:
@@ -176,7 +183,16 @@ def cmd_delay_margin(args) -> int:
             for mode in args.mode:
                 job = Job(data, args.scenario, mode, tuple(base))
                 print(f"delay margin of {args.scenario} ({mode}):")
-                r = find_margin(job, backend, lo=args.lo, hi=args.hi, scan=args.scan, crit=crit)
+                per_round = None if args.batch is None else args.batch * max(1, backend.workers)
+                r = find_margin(
+                    job,
+                    backend,
+                    lo=args.lo,
+                    hi=args.hi,
+                    scan=args.scan,
+                    crit=crit,
+                    per_round=per_round,
+                )
                 results.append(r)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: keep the modes that finished
         if results:

@@ -22,7 +22,9 @@ from coopsim.errors import ConfigError
 from coopsim.progress import progress_bar
 from coopsim.sweep.spec import Plan, Run, plan_runs, yaml_text
 from coopsim.sweep.table import ResultsTable
-from coopsim.sweep.task import Job, run_task
+from coopsim.sweep.task import Job, run_tasks
+
+BATCH = {"kinematic": 256, "dynamic": 16}  # runs per vectorised loop (--batch)
 
 
 @dataclass(frozen=True)
@@ -120,11 +122,17 @@ def run_sweep(
     keep_runs: bool = False,
     echo: Callable[[str], None] | None = print,
     on_row: Callable[[dict], None] | None = None,
+    batch: int | None = None,
 ) -> SweepOutcome:
     """Execute ``sweep`` into ``out``; rows are written as they arrive. ``echo`` gets a
     line per finished row (with its reproducing command); ``on_row`` gets the row.
-    A KeyboardInterrupt stops the sweep with the finished rows kept, and propagates."""
+    ``batch``: runs per vectorised loop (default by mode: BATCH); the runs left are cut
+    into chunks of at most that many, enough chunks to keep every worker busy, and each
+    chunk is one task of the backend. A KeyboardInterrupt stops the sweep with the
+    finished rows kept, and propagates."""
     out = Path(out)
+    size = BATCH[sweep.mode] if batch is None else batch
+    chunked([], size, 1)  # a bad --batch is an error before anything is written
     runs = sweep.runs()
     keys = sweep.plan.keys
     table = ResultsTable(out / "results.csv", keys)
@@ -160,11 +168,10 @@ def run_sweep(
         if bar is not None:
             stack.callback(bar.close)
         write = bar.write if bar is not None else (echo or (lambda s: None))
-        it = stack.enter_context(
-            closing(backend.imap(run_task, job, [(r.index, r.sets) for r in todo]))
-        )
+        chunks = chunked(todo, size, backend.workers)
+        it = stack.enter_context(closing(backend.imap(run_tasks, job, chunks)))
         try:
-            for res in it:
+            for res in (row for rows in it for row in rows):
                 if res["status"] == "interrupted":  # Ctrl-C reached an in-process run
                     raise KeyboardInterrupt
                 run = by_index[res["index"]]
@@ -198,6 +205,20 @@ def run_sweep(
     if table.path.with_suffix(".parquet").exists():
         outcome.files.append(table.path.with_suffix(".parquet"))
     return outcome
+
+
+def chunked(todo: list[Run], batch: int, workers: int) -> list[tuple]:
+    """The backend's tasks: ((index, sets), ...) chunks of at most ``batch`` runs, and at
+    least ``workers`` chunks when there are that many runs (no idle worker)."""
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise ConfigError(
+            "--batch", "must be an integer >= 1 (runs per vectorised loop)", value=batch
+        )
+    if not todo:
+        return []
+    size = min(batch, -(-len(todo) // max(1, workers)))
+    items = [(r.index, tuple(r.sets)) for r in todo]
+    return [(tuple(items[i : i + size]),) for i in range(0, len(items), size)]
 
 
 def _row_line(row: dict, command: str) -> str:

@@ -89,47 +89,72 @@ def judge(status: str, e_end: float, e_mid: float, tol: float) -> tuple[bool, st
     return False, "growing (E_end > E_mid, E_end > tol)"
 
 
-def probe_task(job: Job, steps: int, sets: tuple[str, ...], crit: Criterion) -> dict:
-    """Run one delay and judge it; never raises."""
-    from coopsim.runner import run_scenario
+def probe_tasks(job: Job, items: tuple[tuple[int, tuple[str, ...]], ...], crit: Criterion):
+    """Run delays ((steps, sets), ...) as one batch (coopsim.runner.run_batch) and judge
+    each; one row per delay, never raises (a failed run is a row with stable None)."""
+    from coopsim.runner import run_batch
 
     t0 = time.perf_counter()
-    row: dict = {"steps": steps, "sets": list(sets)}
+    rows = [{"steps": steps, "sets": list(sets)} for steps, sets in items]
+    scns, where = [], []
+    for row, (_, sets) in zip(rows, items, strict=True):
+        try:
+            scns.append(scenario_of(job, sets))
+            where.append(row)
+        except Exception as exc:  # reported by the search, which stops on it
+            row.update(status="error", stable=None, reason=f"{type(exc).__name__}: {exc}")
     try:
-        scn = scenario_of(job, sets)
-        res = run_scenario(scn, job.mode)
-        metric = crit.metric or default_metric(scn.problem)
-        if metric not in res.series:
-            raise ConfigError(
-                "--metric", f"this run has no metric {metric!r}", hint=f"one of {list(res.series)}"
-            )
-        tol = crit.tol if crit.tol is not None else scn.output.tolerance
-        status = res.summary["status"]
-        e_end, e_mid = envelopes(res.arrays["t"], res.series[metric], scn.duration, crit.window)
-        if status != "completed":
-            e_end = math.nan
-        stable, reason = judge(status, e_end, e_mid, tol)
-        th = res.summary["theory"]
-        row.update(
-            delay=scn.comms.delay,
-            status=status,
-            stable=stable,
-            reason=reason,
-            metric=metric,
-            final=res.summary["metrics"][metric]["final"],
-            e_end=e_end,
-            e_mid=e_mid,
-            tol=tol,
-            t_end=res.summary["t_end"],
-            theorem=th.get("theorem"),
-            tau_star=th.get("tau_star"),
-            lambda_max=th.get("lambda_max"),
-            cause=res.summary.get("cause", ""),
+        results = run_batch(scns, job.mode)
+    except Exception as exc:
+        results = [exc] * len(scns)
+    for row, scn, res in zip(where, scns, results, strict=True):
+        try:
+            if isinstance(res, Exception):
+                raise res
+            row.update(_judged(scn, res, crit))
+        except Exception as exc:
+            row.update(status="error", stable=None, reason=f"{type(exc).__name__}: {exc}")
+    wall = (time.perf_counter() - t0) / max(len(items), 1)
+    for row in rows:
+        row["wall_s"] = wall
+    return rows
+
+
+def probe_task(job: Job, steps: int, sets: tuple[str, ...], crit: Criterion) -> dict:
+    """Run one delay and judge it; never raises."""
+    return probe_tasks(job, ((steps, tuple(sets)),), crit)[0]
+
+
+def _judged(scn, res, crit: Criterion) -> dict:
+    """The probe's verdict and numbers from a finished run."""
+    metric = crit.metric or default_metric(scn.problem)
+    if metric not in res.series:
+        raise ConfigError(
+            "--metric", f"this run has no metric {metric!r}", hint=f"one of {list(res.series)}"
         )
-    except Exception as exc:  # reported by the search, which stops on it
-        row.update(status="error", stable=None, reason=f"{type(exc).__name__}: {exc}")
-    row["wall_s"] = time.perf_counter() - t0
-    return row
+    tol = crit.tol if crit.tol is not None else scn.output.tolerance
+    status = res.summary["status"]
+    e_end, e_mid = envelopes(res.arrays["t"], res.series[metric], scn.duration, crit.window)
+    if status != "completed":
+        e_end = math.nan
+    stable, reason = judge(status, e_end, e_mid, tol)
+    th = res.summary["theory"]
+    return dict(
+        delay=scn.comms.delay,
+        status=status,
+        stable=stable,
+        reason=reason,
+        metric=metric,
+        final=res.summary["metrics"][metric]["final"],
+        e_end=e_end,
+        e_mid=e_mid,
+        tol=tol,
+        t_end=res.summary["t_end"],
+        theorem=th.get("theorem"),
+        tau_star=th.get("tau_star"),
+        lambda_max=th.get("lambda_max"),
+        cause=res.summary.get("cause", ""),
+    )
 
 
 def _theory(job: Job, dt: float) -> dict:
@@ -153,9 +178,13 @@ def find_margin(
     scan: int = 0,
     crit: Criterion = Criterion(),
     echo=print,
+    per_round: int | None = None,
 ) -> dict:
     """Search the delay margin of ``job``'s scenario in ``job.mode`` (module docstring).
     ``job.base_sets`` must turn the checks off; ``backend`` must be entered.
+    ``per_round``: delays run per narrowing round (default: 16 per worker in kinematic
+    mode, where a batch of them costs little more than one run; one per worker in
+    dynamic mode), spread evenly inside the bracket.
 
     Returns the result (``last_stable``, ``first_unstable``, ``boundary`` in seconds,
     ``tau_star`` and their ratio, every probe). Where ``lo`` is not stable or ``hi``
@@ -190,10 +219,16 @@ def find_margin(
         raise ConfigError("--hi", f"must exceed --lo ({lo_k * dt:.6g} s)", value=hi_k * dt)
     probes: dict[int, dict] = {}
 
+    workers = max(1, backend.workers)
+    if per_round is None:
+        per_round = workers * (16 if job.mode == "kinematic" else 1)
+
     def evaluate(ks) -> None:
         ks = sorted(set(ks) - set(probes))
-        tasks = [(k, (f"comms.delay={_delay_text(k, dt)}",), crit) for k in ks]
-        for row in backend.imap(probe_task, job, tasks):
+        items = [(k, (f"comms.delay={_delay_text(k, dt)}",)) for k in ks]
+        size = max(1, -(-len(items) // workers))
+        tasks = [(tuple(items[i : i + size]), crit) for i in range(0, len(items), size)]
+        for row in (r for rows in backend.imap(probe_tasks, job, tasks) for r in rows):
             if row["stable"] is None:
                 raise ConfigError(
                     "comms.delay", f"the run at {row['sets']} failed: {row['reason']}"
@@ -234,7 +269,7 @@ def find_margin(
     if out["error"] is None:
         a, b = _bracket(probes, lo_k, hi_k)
         while b - a > 1:
-            n = min(backend.workers, b - a - 1)
+            n = min(per_round, b - a - 1)
             evaluate(
                 {a + max(1, min(b - a - 1, round((b - a) * (i + 1) / (n + 1)))) for i in range(n)}
             )

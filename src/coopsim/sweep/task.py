@@ -1,4 +1,5 @@
-"""One run of a sweep, as a pure function of plain data (so any backend can ship it).
+"""One run (or one batch of runs) of a sweep, as a pure function of plain data (so any
+backend can ship it).
 
 A task gets the scenario as the dict read from YAML, the ``--set`` strings (the sweep's
 base overrides, then the run's swept values) and the mode: exactly what
@@ -6,6 +7,10 @@ base overrides, then the run's swept values) and the mode: exactly what
 It never raises for a bad run: a divergence is a row with status ``diverged``, an error
 (a bad combination of values, a failed assumption, any exception) a row with status
 ``error`` and the message in ``cause``.
+
+:func:`run_tasks` runs a chunk of a sweep's runs through ``coopsim.runner.run_batch``:
+the runs that can share one vectorised loop do (coopsim.batch), and each row is what the
+run gives alone (its arrays bit for bit).
 """
 
 from __future__ import annotations
@@ -62,20 +67,47 @@ def scenario_of(job: Job, sets: tuple[str, ...] | list[str]):
     return parse_scenario(apply_overrides(job.data, [*job.base_sets, *sets]), source=job.source)
 
 
-def run_task(job: Job, index: int, sets: tuple[str, ...]) -> dict:
-    """Run one point of the sweep; always returns a row (``index``, numbers, ``wall_s``)."""
-    from coopsim.runner import run_scenario
+def run_tasks(job: Job, items: tuple[tuple[int, tuple[str, ...]], ...]) -> list[dict]:
+    """Run a chunk of the sweep, (index, sets) per run, as batches; one row per run, in
+    order (``wall_s``: the chunk's wall time shared over its runs)."""
+    from coopsim.results import write_outputs
+    from coopsim.runner import run_batch
 
     t0 = time.perf_counter()
-    row: dict = {"index": index}
+    rows: list[dict] = [{"index": i} for i, _ in items]
+    scns, where = [], []
+    for row, (_, sets) in zip(rows, items, strict=True):
+        try:
+            scns.append(scenario_of(job, sets))
+            where.append(row)
+        except CoopsimError as exc:
+            row.update(status="error", cause=str(exc))
     try:
-        scn = scenario_of(job, sets)
-        keep = Path(job.keep_root) / str(index) if job.keep_root else None
-        res = run_scenario(scn, job.mode, keep)
-        row.update(result_row(res.summary, res.series, res.arrays["t"]))
-    except CoopsimError as exc:
-        row.update(status="error", cause=str(exc))
-    except Exception as exc:  # any failure of one run is that run's row, not the sweep's end
-        row.update(status="error", cause=f"{type(exc).__name__}: {exc}")
-    row["wall_s"] = time.perf_counter() - t0
-    return row
+        results = run_batch(scns, job.mode)
+    except Exception as exc:  # a failure of the batch is every one of its rows
+        results = [exc] * len(scns)
+    for row, res in zip(where, results, strict=True):
+        if isinstance(res, CoopsimError):
+            row.update(status="error", cause=str(res))
+        elif isinstance(res, Exception):
+            row.update(status="error", cause=f"{type(res).__name__}: {res}")
+        else:
+            row.update(result_row(res.summary, res.series, res.arrays["t"]))
+            if job.keep_root:
+                write_outputs(
+                    Path(job.keep_root) / str(row["index"]),
+                    res.built,
+                    summary=res.summary,
+                    arrays=res.arrays,
+                    named=res.series,
+                    with_plots=res.built.scenario.output.plots,
+                )
+    wall = (time.perf_counter() - t0) / max(len(items), 1)
+    for row in rows:
+        row["wall_s"] = wall
+    return rows
+
+
+def run_task(job: Job, index: int, sets: tuple[str, ...]) -> dict:
+    """Run one point of the sweep; always returns a row (``index``, numbers, ``wall_s``)."""
+    return run_tasks(job, ((index, tuple(sets)),))[0]
