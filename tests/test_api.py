@@ -227,3 +227,35 @@ def test_batch_metrics_equal_each_runs_own():
             assert res.series.keys() == alone.series.keys()
             for name, x in res.series.items():
                 np.testing.assert_allclose(x, alone.series[name], rtol=1e-12, atol=1e-12)
+
+
+def test_a_user_controller_by_import_path_in_run_sweep_and_delay_margin(tmp_path, capsys):
+    """--controller MODULE:CLASS (the scenario key controller.custom) runs the user's law
+    in every command; no theorem is claimed and the summary names the controller."""
+    from coopsim.cli import main
+    from coopsim.sweep import LocalBackend, load_sweep, run_sweep
+    from coopsim.sweep.margin import Criterion, find_margin
+    from coopsim.sweep.task import Job
+
+    probe = str(SCENARIOS / "theorem5_chained_probe.yaml")
+    assert main(["run", probe, "--controller", "user_laws:Consensus", "--duration", "20",
+                 "--out", str(tmp_path / "run"), "--no-plots"]) == 0  # fmt: skip
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["controller"] == "user_laws:Consensus"
+    assert summary["theory"]["theorem"] is None
+    q = np.load(tmp_path / "run" / "trajectory.npz")["q"][-1]
+    assert np.ptp(q[:, 0]) < 0.05  # consensus on q1 under the user's law
+    sweep = load_sweep(probe, ["controller.custom=user_laws:NoArgs"], 2.0, "kinematic",
+                       ["comms.delay=0:0.2:0.1"], [], None, 0)  # fmt: skip
+    rows = run_sweep(sweep, tmp_path / "sweep", LocalBackend(1), echo=None).rows
+    assert [r["status"] for r in rows] == ["completed"] * 3
+    assert all(r["theorem"] == "" for r in rows)
+    from coopsim.config import read_yaml
+
+    base = ("checks.enforce=false", "controller.custom=user_laws:Consensus", "duration=20")
+    job = Job(read_yaml(probe), probe, "kinematic", base)
+    with LocalBackend(1) as backend:
+        r = find_margin(job, backend, lo=0.0, hi=1.0, echo=None, crit=Criterion(tol=1e-3))
+    assert r["boundary"] is not None and r["tau_star"] is None
+    assert main(["run", probe, "--controller", "no_such_module:X"]) == 2
+    assert "controller.custom: cannot import module 'no_such_module'" in capsys.readouterr().err

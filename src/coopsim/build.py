@@ -396,8 +396,8 @@ def build(scn: Scenario) -> Built:
         graphs=graphs,
         topology=topo,
         channel=channel_of(scn),
-        mu=mu_of(scn) if scn.problem == "stationary" else None,
-        alpha=alpha_of(scn) if scn.problem == "tracking" else None,
+        mu=mu_of(scn) if scn.problem == "stationary" and _law_needs(scn, "mu") else None,
+        alpha=alpha_of(scn) if scn.problem == "tracking" and _law_needs(scn, "alpha") else None,
         virtual=virtual_law(scn),
         offsets=offsets,
         formation=formation,
@@ -405,6 +405,15 @@ def build(scn: Scenario) -> Built:
         reference=reference,
         reference_table=table,
     )
+
+
+def _law_needs(scn: Scenario, key: str) -> bool:
+    """The paper's law needs its gains; a user's controller (controller.custom) does not,
+    unless they are given (then they are checked all the same)."""
+    c = scn.controller
+    if c.custom is None:
+        return True
+    return (c.mu is not None or c.eigenvalues is not None) if key == "mu" else c.alpha is not None
 
 
 def controller_of(built: Built | list[Built]) -> Controller:

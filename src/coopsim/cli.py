@@ -47,6 +47,22 @@ def scenario_args(p: argparse.ArgumentParser) -> None:
         help="override a scenario key, VALUE parsed as YAML (repeatable)",
     )
     p.add_argument("--duration", type=float, help="override the simulated duration (s)")
+    p.add_argument(
+        "--controller",
+        action=_ControllerOption,
+        metavar="MODULE:CLASS",
+        help="a controller of your own in place of the paper's law (the scenario key "
+        "controller.custom; docs/API.md)",
+    )
+
+
+class _ControllerOption(argparse.Action):
+    """--controller X is --set controller.custom=X: one path for every command."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        sets = list(getattr(namespace, "sets", None) or [])
+        sets.append(f"controller.custom={values}")
+        namespace.sets = sets
 
 
 def parser() -> argparse.ArgumentParser:

@@ -180,13 +180,16 @@ class VirtualAgentSpec(_Model):
 
 
 class ControllerSpec(_Model):
-    """Control parameters. Problem 1: gamma, beta, mu (or eigenvalues); Problem 2: alpha."""
+    """Control parameters. Problem 1: gamma, beta, mu (or eigenvalues); Problem 2: alpha.
+    ``custom``: ``package.module:Class``, a controller of the user's own in place of the
+    paper's law (coopsim.control.user; no theorem is claimed for it)."""
 
     gamma: PositiveFloat = 0.3
     beta: float = 1.0
     mu: list[float] | None = None
     eigenvalues: list[float] | None = None
     alpha: list[PositiveFloat] | None = None
+    custom: str | None = None
 
     @model_validator(mode="after")
     def _mu(self) -> ControllerSpec:

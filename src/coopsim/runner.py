@@ -75,6 +75,12 @@ def run_batch(
             builts[i] = (built, theory)
         except CoopsimError as exc:
             out[i] = exc
+    for i in [i for i, (b, _) in builts.items() if b.scenario.controller.custom is not None]:
+        built, _ = builts.pop(i)  # a user's controller runs one run per loop
+        try:
+            out[i] = Simulation(built.scenario, mode=mode, check=check, built=built).run()
+        except CoopsimError as exc:
+            out[i] = exc
     order = sorted(builts)
     for group in groups([builts[i][0] for i in order], mode, size=batch):
         members = [order[g] for g in group]

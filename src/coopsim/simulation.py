@@ -53,7 +53,7 @@ class Result:
 
 def user_theory(controller) -> dict:
     """The theory report of a run with the user's controller: no theorem is claimed."""
-    name = f"{type(controller).__module__}.{type(controller).__qualname__}"
+    name = f"{type(controller).__module__}:{type(controller).__qualname__}"
     return {
         "theorem": None,
         "problem": None,
@@ -86,6 +86,10 @@ class Simulation:
             raise ConfigError("mode", f"must be one of {', '.join(MODES)}", value=mode)
         self.scenario, self.mode = scenario, mode
         self.built = build(scenario) if built is None else built
+        if controller is None and scenario.controller.custom is not None:
+            from coopsim.control.user import load_controller
+
+            controller = load_controller(scenario.controller.custom, self.built)
         self._user = controller
         if controller is None:
             self.theory = report(self.built)

@@ -75,6 +75,17 @@ def _agents_only(g):
 def report(built: Built) -> dict:
     """The theory report as plain data (printed by ``coopsim check``, in summary.json)."""
     scn = built.scenario
+    if scn.controller.custom is not None:  # a user's controller: no theorem is claimed
+        return {
+            "theorem": None,
+            "problem": scn.problem,
+            "assumptions": [],
+            "notes": [
+                f"user controller {scn.controller.custom}: the paper's theorems are not "
+                "claimed for it"
+            ],
+            "controller": scn.controller.custom,
+        }
     kind = "fixed" if scn.graph is not None else "switching"
     virtual = built.virtual is not None
     delayed = worst_delay(scn) > 0
