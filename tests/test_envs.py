@@ -21,7 +21,7 @@ from coopsim.config import parse_scenario, scenario_dict
 from coopsim.envs import BaselinePolicy, CoopEnv, CoopParallelEnv, env_spec
 from coopsim.errors import ConfigError
 
-from conftest import ROOT, scenario, scenario_files
+from conftest import ROOT, SCENARIOS, scenario, scenario_files
 
 FIG04 = "paper/fig04_fixed_graph.yaml"
 FIG10 = "paper/fig10_virtual_tracking.yaml"
@@ -599,3 +599,13 @@ def test_rgb_array_frames_of_a_live_env(mode):
     )
     assert res.returncode == 0, res.stderr
     assert res.stdout.split() == ["(120,", "160,", "3)", "uint8", "1", "egl"], res.stdout
+
+
+def test_the_scenarios_env_key_sets_the_reward_weights():
+    from coopsim.envs.core import EnvCore
+
+    f = SCENARIOS / "paper" / "fig04_fixed_graph.yaml"
+    core = EnvCore(f, sets=["duration=1", "env.reward={formation: 2.5, effort: 0}"])
+    assert core.spec.reward.formation == 2.5 and core.spec.reward.effort == 0
+    with pytest.raises(ConfigError, match="env.reward.formaton"):
+        EnvCore(f, sets=["env.reward={formaton: 1}"])

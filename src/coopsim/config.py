@@ -393,6 +393,26 @@ class SweepSpec(_Model):
     random: dict[str, DistributionSpec] = {}
 
 
+class RewardSpec(_Model):
+    """Weights of the RL environments' reward terms (docs/ENVS.md; each >= 0). null: the
+    term's default where it applies, 0 where not; a nonzero weight on a term that does not
+    apply (tracking without a reference, collision without robots, safety without the
+    safety filter) is an error."""
+
+    formation: NonNegFloat | None = None
+    tracking: NonNegFloat | None = None
+    effort: NonNegFloat | None = None
+    collision: NonNegFloat | None = None
+    safety: NonNegFloat | None = None
+    termination: NonNegFloat | None = None
+
+
+class EnvSpec(_Model):
+    """The RL environments' settings (coopsim.envs): the reward's weights."""
+
+    reward: RewardSpec = RewardSpec()
+
+
 class OutputSpec(_Model):
     """Output options. ``dir``: the output folder of ``run`` and the base of compare,
     sweep and delay-margin outputs (``<dir>/compare``, ...), instead of renders/<name>;
@@ -449,6 +469,7 @@ class Scenario(_Model):
     physics: PhysicsSpec = PhysicsSpec()
     governor: GovernorSpec = GovernorSpec()
     safety: SafetySpec = SafetySpec()
+    env: EnvSpec = EnvSpec()
     output: OutputSpec = OutputSpec()
     sweep: SweepSpec = SweepSpec()
 

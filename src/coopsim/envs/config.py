@@ -1,4 +1,4 @@
-"""The environments' settings: the ``env:`` section (for now in a file of its own).
+"""The environments' settings: the scenario's ``env:`` section (coopsim.config.EnvSpec).
 
     env:
       reward:            # weights of the named reward terms (rewards.py); null: default
@@ -9,47 +9,20 @@
         safety: 1.0
         termination: 100.0
 
-:class:`EnvSpec` is written to become the scenario's top-level ``env:`` key
-(coopsim.config.Scenario) as it stands: same strictness (unknown keys are errors, frozen,
-strict types, finite numbers). Until then it is read from a separate YAML file holding
-that one key, or given as a dict (``CoopEnv(scenario, reward={...})``).
+The scenario's ``env:`` key is the default; a separate YAML file holding that one key, or
+a dict (``CoopEnv(scenario, reward={...})``), overrides it.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import ValidationError
 
+from coopsim.config import EnvSpec, RewardSpec
 from coopsim.errors import ConfigError
 
-NonNegFloat = Annotated[float, Field(ge=0)]
-
-
-class _Model(BaseModel):  # the same base as coopsim.config's
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
-
-
-class RewardSpec(_Model):
-    """Weights of the reward terms (docs/ENVS.md; each >= 0). null: the term's default
-    where it applies to the scenario and mode, 0 where it does not; a nonzero weight on a
-    term that does not apply (tracking without a reference, collision or safety without
-    robots or without the safety filter) is an error."""
-
-    formation: NonNegFloat | None = None
-    tracking: NonNegFloat | None = None
-    effort: NonNegFloat | None = None
-    collision: NonNegFloat | None = None
-    safety: NonNegFloat | None = None
-    termination: NonNegFloat | None = None
-
-
-class EnvSpec(_Model):
-    """The RL environments' settings (coopsim.envs): the reward's weights."""
-
-    reward: RewardSpec = RewardSpec()
-
+__all__ = ["EnvSpec", "RewardSpec", "env_spec"]
 
 def env_spec(source=None, *, reward: dict | None = None, default: EnvSpec | None = None) -> EnvSpec:
     """The env settings from ``source`` (an EnvSpec; a dict of the ``env:`` section; or a

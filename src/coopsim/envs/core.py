@@ -82,7 +82,7 @@ class EnvCore:
         check: bool = True,
     ):
         scn = as_scenario(scenario, sets)
-        self.spec: EnvSpec = env_spec(env_config, reward=reward)
+        self.spec: EnvSpec = env_spec(env_config, reward=reward, default=scn.env)
         self.sim = Simulation(scn, mode=mode, check=check)
         built = self.built = self.sim.built
         self.scenario, self.mode, self.m, self.dt = scn, mode, built.m, built.dt
