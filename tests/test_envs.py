@@ -607,5 +607,5 @@ def test_the_scenarios_env_key_sets_the_reward_weights():
     f = SCENARIOS / "paper" / "fig04_fixed_graph.yaml"
     core = EnvCore(f, sets=["duration=1", "env.reward={formation: 2.5, effort: 0}"])
     assert core.spec.reward.formation == 2.5 and core.spec.reward.effort == 0
-    with pytest.raises(ConfigError, match="env.reward.formaton"):
+    with pytest.raises(ConfigError, match=r"env\.reward\.formaton"):
         EnvCore(f, sets=["env.reward={formaton: 1}"])
