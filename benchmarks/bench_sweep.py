@@ -2,6 +2,11 @@
 workers, and the per-run overhead of the Ray backend against the local one.
 
     .venv/bin/python benchmarks/bench_sweep.py [--runs 40] [--duration 10] [--workers 1 2]
+    .venv/bin/python benchmarks/bench_sweep.py --monte-carlo 10000 [--duration 5]
+
+``--monte-carlo N``: N runs of lossy_network.yaml (jitter and bursty loss, each run its
+own seed: a random draw per link and tick from that run's generator) as batched sweeps,
+on 1 and 2 workers: the two-core speed-up of a Monte-Carlo study over a lossy network.
 
 Each case is a grid of ``--runs`` delays of fig05_delay (kinematic, ``--duration`` s
 simulated), timed end to end through ``run_sweep`` (pool start, table writes included).
@@ -31,6 +36,20 @@ def sweep_of(runs: int, duration: float):
     return load_sweep(FIG05, [], duration, "kinematic", [f"seed=0:{runs - 1}:1"], [], None, 0)
 
 
+LOSSY = str(ROOT / "scenarios" / "lossy_network.yaml")
+
+
+def monte_carlo(runs: int, duration: float, workers: list[int]) -> None:
+    sweep = load_sweep(LOSSY, [], duration, "kinematic", [f"seed=0:{runs - 1}:1"], [], None, 0)
+    print(f"\n{runs} runs of lossy_network, {duration:g} s each, one seed per run (batched)")
+    print(f"{'workers':>7} {'wall s':>8} {'runs/s':>8} {'speed-up':>9}")
+    base = None
+    for w in workers:
+        wall = timed(sweep, LocalBackend(w))
+        base = base or wall
+        print(f"{w:>7} {wall:>8.2f} {runs / wall:>8.1f} {base / wall:>8.2f}x")
+
+
 def timed(sweep, backend) -> float:
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
@@ -47,7 +66,11 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--no-ray", action="store_true")
+    ap.add_argument("--monte-carlo", type=int, metavar="N", help="N lossy-network runs instead")
     args = ap.parse_args()
+    if args.monte_carlo:
+        monte_carlo(args.monte_carlo, args.duration, args.workers)
+        return
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"python {platform.python_version()}"
