@@ -8,7 +8,9 @@ margins, robot limits seen by the governor and the filter, time scales. They mus
 what fixes the arrays' shapes and the code path (:func:`group_key`): the mode, the agent
 model, m and n, the problem, the control step and hold, the virtual agent's presence, the
 graph's links (structure), whether the governor and the safety filter are on, and the
-reference table's length. :func:`groups` splits a list of runs by that key.
+reference table's length. :func:`groups` splits a list of runs by that key. Faults
+(``faults:``, docs/FAULTS.md) may differ between the runs of a batch: each run's faults
+act on its own rows only (coopsim.sim.faults).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from coopsim.constants import MODES
 from coopsim.errors import ConfigError
 from coopsim.sim import continuous
 from coopsim.sim.comms import Network
+from coopsim.sim.faults import FaultSchedule, schedule_of
 from coopsim.sim.governor import Clock
 from coopsim.sim.loop import Loop
 from coopsim.sim.plants import (
@@ -96,6 +99,7 @@ class Parts:
     bound: np.ndarray  # (B,) output.divergence_bound
     dt: float
     hold: str = "zoh"  # control_hold: "continuous" runs coopsim.sim.continuous.ContinuousLoop
+    faults: FaultSchedule | None = None  # the runs' timed faults (coopsim.sim.faults)
 
     def loop(self) -> Loop:
         if self.hold == "continuous":
@@ -118,6 +122,7 @@ class Parts:
             bound=self.bound,
             clock=self.clock,
             safety=self.safety,
+            faults=self.faults,
         )
 
 
@@ -142,6 +147,9 @@ def parts_of(
     first = builts[0]
     B = len(builts)
     hold = first.scenario.control_hold
+    for b in builts:  # a fault where it has no meaning: one clear error naming it
+        if b.faults is not None:
+            b.faults.check_mode(mode, b.scenario.agents.model, hold)
     if hold == "continuous":
         continuous.check_continuous(builts, mode)
     seeds = [b.scenario.seed for b in builts] if seeds is None else list(seeds)
@@ -158,6 +166,8 @@ def parts_of(
     else:
         ctl = controller_of(builts)
     network = (continuous.streams_of if hold == "continuous" else network_of)(builts, comms_rngs)
+    plans = [b.faults for b in builts]
+    faults = None if hold == "continuous" else schedule_of(plans, network.links)
     return Parts(
         plant=plant,
         agents=agents,
@@ -169,6 +179,7 @@ def parts_of(
         bound=np.array([b.scenario.output.divergence_bound for b in builts]),
         dt=first.dt,
         hold=hold,
+        faults=faults,
     )
 
 
@@ -186,7 +197,8 @@ def _plant(builts: list[Built], mode: str, rngs) -> tuple[Plant, object]:
         return kinematic_chained(initial, first.dt), ChainedAgents()
     agents = UnicycleAgents(np.stack([b.offsets for b in builts]))
     if mode == "kinematic":
-        return kinematic_unicycle(initial, first.dt), agents
+        noisy = any(b.faults is not None and b.faults.sensor_noise for b in builts)
+        return kinematic_unicycle(initial, first.dt, rngs if noisy else None), agents
     if len(builts) == 1:
         from coopsim.physics.from_scenario import dynamic_plant
 

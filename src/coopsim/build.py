@@ -14,6 +14,7 @@ import numpy as np
 from coopsim.config import GraphSpec, Scenario
 from coopsim.control.base import Controller, VirtualLaw
 from coopsim.errors import ConfigError
+from coopsim.faults import plan_of
 from coopsim.model.chained import centroid_offsets
 from coopsim.model.graphs import Digraph
 from coopsim.model.reference import ChainedReference, ReferenceTable, UnicycleReference
@@ -30,6 +31,7 @@ from coopsim.sim.comms import (
     times_rule,
 )
 from coopsim.sim.continuous import StreamChannel
+from coopsim.sim.faults import FaultPlan
 from coopsim.sim.governor import Clock, Governor, wheel_map
 
 
@@ -60,6 +62,7 @@ class Built:
     initial: np.ndarray
     reference: ChainedReference | UnicycleReference | None = None
     reference_table: ReferenceTable | None = None
+    faults: FaultPlan | None = None  # the scenario's faults in ticks (coopsim.faults)
 
     @property
     def n_nodes(self) -> int:
@@ -259,6 +262,7 @@ def network_of(built: Built | list[Built], rng) -> Network:
         m=first.m,
         channels=[b.channel for b in builts],
         rngs=rngs,
+        faults=[b.faults for b in builts],
     )
 
 
@@ -404,6 +408,7 @@ def build(scn: Scenario) -> Built:
         initial=initial,
         reference=reference,
         reference_table=table,
+        faults=plan_of(scn, topo),
     )
 
 

@@ -430,6 +430,104 @@ class OutputSpec(_Model):
         return self
 
 
+# --- faults (docs/FAULTS.md; compiled by coopsim.faults) --------------------------------
+
+ROBOT_FAULTS = ("stop", "wheel_stuck", "wheel_zero_torque", "torque_limit", "friction")
+NETWORK_FAULTS = ("leave", "rejoin", "link_down", "link_up", "delay_spike", "loss_burst")
+SENSOR_FAULTS = ("pose_noise", "heading_noise", "pose_bias", "heading_bias")
+FAULT_KINDS = ROBOT_FAULTS + NETWORK_FAULTS + SENSOR_FAULTS
+# what each kind needs: robots, links, a wheel, a value; "optional" or False otherwise
+_FAULT_NEEDS = {
+    "stop": ("robots",),
+    "wheel_stuck": ("robots", "wheel"),
+    "wheel_zero_torque": ("robots", "wheel"),
+    "torque_limit": ("robots", "value"),
+    "friction": ("robots", "value"),
+    "leave": ("robots",),
+    "rejoin": ("robots",),
+    "link_down": ("links",),
+    "link_up": ("links",),
+    "delay_spike": ("value",),
+    "loss_burst": ("value",),
+    "pose_noise": ("robots", "value"),
+    "heading_noise": ("robots", "value"),
+    "pose_bias": ("robots", "value"),
+    "heading_bias": ("robots", "value"),
+}
+_FAULT_VALUE = {  # the value's meaning, for messages
+    "torque_limit": "the wheel torque limit, N m (> 0)",
+    "friction": "the tyres' sliding friction coefficient (> 0)",
+    "delay_spike": "the extra delay, s (> 0, whole control steps)",
+    "loss_burst": "the probability that a message is lost, in (0, 1]",
+    "pose_noise": "the std of the position noise, scenario units (> 0)",
+    "heading_noise": "the std of the heading noise, rad (> 0)",
+    "pose_bias": "the position bias [bx, by], scenario units",
+    "heading_bias": "the heading bias, rad",
+}
+INSTANT_FAULTS = ("rejoin", "link_up")  # they end an earlier leave / link_down
+
+
+class FaultSpec(_Model):
+    """One timed fault: ``kind`` from ``at`` s (physical time) until ``until`` s (or the
+    end of the run), for ``robots`` [1..m] or ``links`` [[sender, receiver], ...] (file
+    numbering, 0 = the virtual agent); ``wheel`` left|right for a wheel fault (and,
+    optionally, a torque limit); ``value`` where the kind needs one (docs/FAULTS.md)."""
+
+    kind: Literal[FAULT_KINDS]  # type: ignore[valid-type]
+    at: NonNegFloat
+    until: PositiveFloat | None = None
+    robots: list[int] = []
+    links: list[list[int]] = []
+    wheel: Literal["left", "right"] | None = None
+    value: float | list[float] | None = None
+
+    @model_validator(mode="after")
+    def _fields(self) -> FaultSpec:
+        kind, needs = self.kind, _FAULT_NEEDS[self.kind]
+        if self.until is not None and self.until <= self.at:
+            raise FieldError(
+                "until", f"must be after at = {self.at:g} s (an interval [at, until)), "
+                f"got {self.until:g} s; remove until for a fault that lasts to the end"
+            )  # fmt: skip
+        if kind in INSTANT_FAULTS and self.until is not None:
+            ended = "leave" if kind == "rejoin" else "link_down"
+            raise FieldError(
+                "until", f"{kind} is an instant (it ends an earlier {ended}); remove until"
+            )
+        if "robots" in needs and not self.robots:
+            raise FieldError("robots", f"{kind} needs the robots it hits: robots: [1, ...]")
+        if "links" in needs and not self.links:
+            raise FieldError("links", f"{kind} needs links: [[sender, receiver], ...]")
+        if self.links and "robots" in needs:
+            raise FieldError("links", f"{kind} hits robots, not links; remove links")
+        if self.robots and "links" in needs:
+            raise FieldError("robots", f"{kind} hits links, not robots; remove robots")
+        if self.robots and self.links:
+            raise FieldError("links", f"give robots or links for {kind}, not both")
+        for i, e in enumerate(self.links):
+            if len(e) != 2:
+                raise FieldError(f"links[{i}]", f"must be [sender, receiver], got {e}")
+        if self.wheel is None and "wheel" in needs:
+            raise FieldError("wheel", f"{kind} needs the wheel: left or right")
+        if self.wheel is not None and "wheel" not in needs and kind != "torque_limit":
+            raise FieldError("wheel", f"{kind} is not a wheel fault; remove wheel")
+        if "value" not in needs:
+            if self.value is not None:
+                raise FieldError("value", f"{kind} takes no value; remove it")
+            return self
+        if self.value is None:
+            raise FieldError("value", f"{kind} needs a value: {_FAULT_VALUE[kind]}")
+        pair = kind == "pose_bias"
+        if pair != isinstance(self.value, list) or (pair and len(self.value) != 2):
+            raise FieldError("value", f"{kind}'s value is {_FAULT_VALUE[kind]}")
+        if kind in ("torque_limit", "friction", "delay_spike", "pose_noise", "heading_noise"):
+            if not self.value > 0:
+                raise FieldError("value", f"must be positive: {_FAULT_VALUE[kind]}")
+        if kind == "loss_burst" and not 0 < self.value <= 1:
+            raise FieldError("value", f"must be {_FAULT_VALUE[kind]}")
+        return self
+
+
 MAX_AGENT_TICKS = 5 * 10**7  # control ticks x agents of one run: a record of ~4 GB
 MAX_HELD_AGENT_TICKS = 5 * 10**6  # ticks x agents of messages a delay keeps in flight
 
@@ -471,6 +569,7 @@ class Scenario(_Model):
     safety: SafetySpec = SafetySpec()
     env: EnvSpec = EnvSpec()
     output: OutputSpec = OutputSpec()
+    faults: list[FaultSpec] = []
     sweep: SweepSpec = SweepSpec()
 
     @model_validator(mode="after")

@@ -17,6 +17,7 @@ import numpy as np
 from coopsim.analysis import metrics, plots
 from coopsim.build import Built
 from coopsim.config import scenario_dict
+from coopsim.faults import plot_events
 from coopsim.sim.loop import Outcome
 
 
@@ -30,6 +31,7 @@ def metric_series(built: Built, arrays: dict, c: np.ndarray | None) -> dict[str,
         c=c,
         qd=ref.get("qd"),
         desired_pose=ref.get("pose"),
+        working=arrays.get("working"),  # faults: the robots still working
     )
 
 
@@ -58,6 +60,7 @@ def metric_series_batch(builts: list[Built], record, cs: list) -> list[dict[str,
             c=None if cs[0] is None else np.stack([np.asarray(c) for c in cs])[:, None, :],
             qd=ref.get("qd"),
             desired_pose=ref.get("pose"),
+            working=None if record.working is None else record.working[:rows],  # all True
         )
     return [{k: v[: e + 1, b] for k, v in named.items()} for b, e in enumerate(ends)]
 
@@ -91,6 +94,10 @@ def summarize(
         if outcome.robot is not None:
             out["robot"] = outcome.robot
     out.update(convergence(built, out["metrics"]))
+    if built.faults is not None:  # what failed when (docs/FAULTS.md)
+        out["faults"] = built.faults.summary()
+        if "working" in arrays:
+            out["working_at_end"] = [int(j) + 1 for j in np.flatnonzero(arrays["working"][-1])]
     clock = outcome.stats.get("clock")
     if clock is not None:
         out["clock"] = {
@@ -220,17 +227,21 @@ def write_outputs(
         return
     name = built.scenario.name
     status = "" if summary["status"] == "completed" else f" [{summary['status']}]"
+    faults = plot_events(built.faults, float(arrays["t"][-1]))  # (t, label, robots)
     if built.scenario.agents.model == "unicycle":
         plots.plot_paths(
-            out / "paths.png", arrays["state"], built.formation, name + status, ref.get("pose")
-        )
+            out / "paths.png", arrays["state"], built.formation, name + status, ref.get("pose"),
+            faults=faults, dt=built.dt,
+        )  # fmt: skip
     else:
         plots.plot_chained(
-            out / "states.png", arrays["t"], arrays["q"], name + status, ref.get("qd")
-        )
+            out / "states.png", arrays["t"], arrays["q"], name + status, ref.get("qd"),
+            faults=faults,
+        )  # fmt: skip
     plots.plot_errors(
-        out / "errors.png", arrays["t"], named, name + status, built.scenario.output.tolerance
-    )
+        out / "errors.png", arrays["t"], named, name + status, built.scenario.output.tolerance,
+        faults=faults,
+    )  # fmt: skip
 
 
 def write_json(path: Path, data: dict) -> None:

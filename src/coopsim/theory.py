@@ -22,6 +22,10 @@ in continuous time and for the sampled-data loop the simulator runs
 (:mod:`coopsim.model.margins`); ``delay_margin_not_applicable`` says why it is missing.
 Neither is ever a non-finite or non-positive number.
 
+Faults (``faults:``, docs/FAULTS.md): ``fault_intervals`` says, per interval between fault
+ticks, whether the remaining graph (with the virtual agent) keeps a spanning tree, i.e.
+whether the theorem still predicts agreement (coopsim.faults.theory_of_faults).
+
 Numerical horizon. ``sigma_horizon_s``: x_k = q_k e^{(k-2) gamma t} amplifies the float64
 rounding of q_k; ``sigma_horizon_noise_s`` (with ``physics.pose_noise`` > 0) the same for
 measurement noise, which is far larger than rounding.
@@ -172,6 +176,10 @@ def report(built: Built) -> dict:
         _problem1(built, out, items, kind, virtual, delayed)
     else:
         _problem2(built, out, items, delayed)
+    if built.faults is not None:  # per interval between fault ticks: the remaining graph
+        from coopsim.faults import theory_of_faults
+
+        theory_of_faults(built, out)
     return out
 
 
@@ -560,4 +568,8 @@ def format_report(rep: dict) -> str:
         lines.append(f"  [{mark}] {a['name']}: {a['detail']}")
     for n in rep["notes"]:
         lines.append(f"  note: {n}")
+    if "fault_intervals" in rep:
+        from coopsim.faults import format_intervals
+
+        lines += format_intervals(rep)
     return "\n".join(lines)

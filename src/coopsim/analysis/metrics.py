@@ -14,6 +14,10 @@ angles, chained-state units for q.
 - ``centroid_error`` (61): |r_mean - (x^d, y^d)|.
 - ``heading_error``: max_j |theta_j - theta^d|.
 - ``tracking_error`` (5): max_j ||q_j - q^d||_inf.
+
+With faults (docs/FAULTS.md) every metric runs over the robots still working at each
+tick (``working`` (..., m) bool: not stopped, in the network, both wheels sound): means,
+maxima and the RMS over them only; NaN at a tick where none works.
 """
 
 from __future__ import annotations
@@ -21,55 +25,87 @@ from __future__ import annotations
 import numpy as np
 
 
-def formation_error(poses: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+def _mean(x: np.ndarray, w: np.ndarray | None) -> np.ndarray:
+    """Mean over the robot axis (-2) of x (..., m, c), over the working robots w (..., m)."""
+    if w is None:
+        return x.mean(axis=-2, keepdims=True)
+    wf = w[..., None].astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (x * wf).sum(axis=-2, keepdims=True) / wf.sum(axis=-2, keepdims=True)
+
+
+def _max(x: np.ndarray, w: np.ndarray | None, axis) -> np.ndarray:
+    """Max of x >= 0 (..., m[, c]) over ``axis``, over the working robots only (NaN where
+    none works)."""
+    if w is None:
+        return x.max(axis=axis)
+    wx = w if x.ndim == w.ndim else w[..., None]
+    out = np.where(wx, x, 0.0).max(axis=axis)
+    return np.where(w.any(axis=-1), out, np.nan)
+
+
+def formation_error(poses: np.ndarray, offsets: np.ndarray, working=None) -> np.ndarray:
     r = poses[..., :2]
-    dev = (r - r.mean(axis=-2, keepdims=True)) - (offsets - offsets.mean(axis=-2, keepdims=True))
-    return np.sqrt((dev**2).sum(axis=-1).mean(axis=-1))
+    if working is None:
+        dev = (r - r.mean(axis=-2, keepdims=True)) - (
+            offsets - offsets.mean(axis=-2, keepdims=True)
+        )
+        return np.sqrt((dev**2).sum(axis=-1).mean(axis=-1))
+    offsets = np.broadcast_to(offsets, r.shape)
+    dev = (r - _mean(r, working)) - (offsets - _mean(offsets, working))
+    sq = (dev**2).sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(np.where(working, sq, 0.0).sum(axis=-1) / working.sum(axis=-1))
 
 
-def heading_spread(poses: np.ndarray) -> np.ndarray:
+def heading_spread(poses: np.ndarray, working=None) -> np.ndarray:
     th = poses[..., 2]
-    return th.max(axis=-1) - th.min(axis=-1)
+    if working is None:
+        return th.max(axis=-1) - th.min(axis=-1)
+    out = np.where(working, th, -np.inf).max(axis=-1) - np.where(working, th, np.inf).min(-1)
+    return np.where(working.any(axis=-1), out, np.nan)
 
 
-def disagreement(q: np.ndarray) -> np.ndarray:
-    return np.abs(q - q.mean(axis=-2, keepdims=True)).max(axis=(-1, -2))
+def disagreement(q: np.ndarray, working=None) -> np.ndarray:
+    return _max(np.abs(q - _mean(q, working)), working, (-1, -2))
 
 
-def limit_error(q: np.ndarray, c: np.ndarray) -> np.ndarray:
-    return np.abs(q - c).max(axis=(-1, -2))
+def limit_error(q: np.ndarray, c: np.ndarray, working=None) -> np.ndarray:
+    return _max(np.abs(q - c), working, (-1, -2))
 
 
-def centroid_error(poses: np.ndarray, desired_pose: np.ndarray) -> np.ndarray:
-    d = poses[..., :2].mean(axis=-2) - desired_pose[..., :2]
+def centroid_error(poses: np.ndarray, desired_pose: np.ndarray, working=None) -> np.ndarray:
+    d = _mean(poses[..., :2], working)[..., 0, :] - desired_pose[..., :2]
     return np.hypot(d[..., 0], d[..., 1])
 
 
-def heading_error(poses: np.ndarray, desired_pose: np.ndarray) -> np.ndarray:
-    return np.abs(poses[..., 2] - desired_pose[..., None, 2]).max(axis=-1)
+def heading_error(poses: np.ndarray, desired_pose: np.ndarray, working=None) -> np.ndarray:
+    return _max(np.abs(poses[..., 2] - desired_pose[..., None, 2]), working, -1)
 
 
-def tracking_error(q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-    return np.abs(q - qd[..., None, :]).max(axis=(-1, -2))
+def tracking_error(q: np.ndarray, qd: np.ndarray, working=None) -> np.ndarray:
+    return _max(np.abs(q - qd[..., None, :]), working, (-1, -2))
 
 
-def series(arrays: dict, *, offsets=None, c=None, qd=None, desired_pose=None) -> dict:
+def series(arrays: dict, *, offsets=None, c=None, qd=None, desired_pose=None, working=None) -> dict:
     """All the metrics that apply to this record, as {name: (K+1,) array}; every input may
     carry extra leading axes (a batch: state (K+1, B, m, 3), offsets (B, m, 2), c (B, 1, n),
-    qd (K+1, B, n)), and the series then have them too."""
+    qd (K+1, B, n), working (K+1, B, m)), and the series then have them too. ``working``
+    (K+1, m) bool (faults) restricts every metric to the robots working at each tick."""
     q = arrays["q"]
-    out = {"disagreement": disagreement(q)}
+    w = working
+    out = {"disagreement": disagreement(q, w)}
     if offsets is not None:
         poses = arrays["state"]
-        out["formation_error"] = formation_error(poses, offsets)
-        out["heading_spread"] = heading_spread(poses)
+        out["formation_error"] = formation_error(poses, offsets, w)
+        out["heading_spread"] = heading_spread(poses, w)
         if desired_pose is not None:
-            out["centroid_error"] = centroid_error(poses, desired_pose)
-            out["heading_error"] = heading_error(poses, desired_pose)
+            out["centroid_error"] = centroid_error(poses, desired_pose, w)
+            out["heading_error"] = heading_error(poses, desired_pose, w)
     if c is not None:
-        out["limit_error"] = limit_error(q, np.asarray(c))
+        out["limit_error"] = limit_error(q, np.asarray(c), w)
     if qd is not None:
-        out["tracking_error"] = tracking_error(q, qd)
+        out["tracking_error"] = tracking_error(q, qd, w)
     return out
 
 

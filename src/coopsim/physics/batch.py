@@ -107,6 +107,12 @@ bitmask (per world) fills the warning array, and the non-finite and runaway chec
 stay as they are. Its float32 physics is not bit-identical to a DynamicPlant run: a GPU
 batch would be tested for statistical agreement instead.
 
+Faults (coopsim.sim.faults, docs/FAULTS.md): a run with wheel, torque or friction faults
+steps a model of its own (never shared with another run), changed at its fault ticks by
+coopsim.physics.faults.ModelFaults as DynamicPlant changes its own, then handed to its
+Batch again (``set_models``); sensor faults are drawn from each run's generator after its
+pose noise, as DynamicPlant draws them.
+
 Units and conventions are DynamicPlant's (:mod:`coopsim.physics.plant`): poses in
 scenario units with unwrapped headings, commands (v1 [units/s], v2 [rad/s]).
 """
@@ -194,6 +200,12 @@ class BatchDynamicPlant(Plant):
 
         runs = _prepare(builts, drives)
         self._runs = runs
+        self._rngs = rngs
+        self._sensor = None  # the FaultState of sensor faults, or None
+        self._model_faults: dict = {}  # run -> coopsim.physics.faults.ModelFaults
+        self._physics_runs = [
+            b for b, built in enumerate(builts) if built.faults is not None and built.faults.physics
+        ]
         self._noise = []  # (run, std (3,), rng) of the runs with pose noise
         for b, (built, rng) in enumerate(zip(builts, rngs, strict=True)):
             phys = built.scenario.physics
@@ -240,7 +252,38 @@ class BatchDynamicPlant(Plant):
         for b, std, rng in self._noise:
             if not self._failed[b]:
                 out[b] += rng.normal(0.0, std, size=(self.m, 3))
+        st = self._sensor
+        if st is not None:
+            if st.bias is not None:
+                out += st.bias
+            if st.noise is not None:
+                for b in np.flatnonzero(st.noise.any(axis=(1, 2)) & ~self._failed):
+                    out[b] += self._rngs[b].standard_normal((self.m, 3)) * st.noise[b]
         return out
+
+    def set_faults(self, state) -> None:
+        """The faults from now on (a coopsim.sim.faults.FaultState, (B, ...) arrays): the
+        sensor faults on ``state()``, the wheel, torque and friction faults in the models
+        of the runs that have them (each its own model)."""
+        self._sensor = state if state.has_sensor else None
+        if not self._physics_runs:
+            if state.has_physics:
+                raise ConfigError("faults", "robot faults in runs built without them")
+            return
+        from coopsim.physics.faults import ModelFaults
+
+        touched = set()
+        for b in self._physics_runs:
+            mf = self._model_faults.get(b)
+            if mf is None:
+                g, _ = self._where(b)
+                mf = self._model_faults[b] = ModelFaults(self._runs[b].model, g.act, g.wheel_v)
+            faults = state.robot_faults(b)
+            mf.apply(faults["wheel"], faults["torque"], faults["friction"])
+            touched.add(id(self._where(b)[0]))
+        for g in self._groups:
+            if id(g) in touched:
+                g.sims.refresh([run.model for run in g.runs])
 
     def true_state(self) -> np.ndarray:
         """(B, m, 3) poses without measurement noise (what the record keeps)."""
@@ -399,16 +442,18 @@ def _prepare(builts: list, drives: list[str]) -> list[_Run]:
     worlds: dict = {}
     models: dict = {}
     runs = []
-    for built, drive in zip(builts, drives, strict=True):
+    for b, (built, drive) in enumerate(zip(builts, drives, strict=True)):
         key = _world_key(built)
         if key not in worlds:
             worlds[key] = scenario_world(built, draw_path=False)
         world = worlds[key]
         phys = built.scenario.physics
         nsub = check_divisible(built.dt, phys.timestep)
-        if (key, drive) not in models:
-            models[key, drive] = _compile(world, drive, float(phys.timestep))
-        model, wheels, kd = models[key, drive]
+        own = built.faults is not None and built.faults.physics  # its faults edit its model
+        mkey = (key, drive, b) if own else (key, drive)
+        if mkey not in models:
+            models[mkey] = _compile(world, drive, float(phys.timestep))
+        model, wheels, kd = models[mkey]
         runs.append(
             _Run(world, model, wheels, kd, world.params, drive, nsub, float(phys.timestep),
                  float(world.scale))
@@ -724,6 +769,10 @@ class _BatchEngine:
         self.ctrl, self.act = b.bind("ctrl"), b.bind("act")
         self.warning = b.warning  # (G, mjNWARNING, 2): lastinfo, number
 
+    def refresh(self, models: list[mujoco.MjModel]) -> None:
+        """The runs' models after one was edited (a fault): the Batch reads them again."""
+        self._b.set_models(list(models))
+
     def step(self, ids, nstep: int) -> dict[int, str]:
         """``nstep`` mj_step of the runs ``ids`` (a (G,) mask, or None for all); returns
         the messages of the runs in which MuJoCo raised (they kept their state)."""
@@ -752,6 +801,9 @@ class _SerialEngine:
         self.warning = np.zeros((len(d), d[0].warning.number.shape[0], 2), dtype=np.int32)
         for i in range(len(d)):
             self._save(i)
+
+    def refresh(self, models: list[mujoco.MjModel]) -> None:
+        """Nothing to do: each MjData steps its run's model itself."""
 
     def step(self, ids, nstep: int) -> dict[int, str]:
         errors = {}

@@ -124,6 +124,9 @@ class DynamicPlant(Plant):
         self.m = world.m
         self.handles = h = world.handles
         self._noise, self._rng = check_noise(pose_noise_std, rng)
+        self._fault_rng = rng  # sensor-fault noise (set_faults), the same stream
+        self._bias = self._fault_noise = None  # (m, 3) sensor faults, or None
+        self._model_faults = None  # coopsim.physics.faults.ModelFaults, once needed
 
         self.model = copy.deepcopy(world.model)
         self.model.opt.timestep = self.physics_step
@@ -175,10 +178,34 @@ class DynamicPlant(Plant):
         return self._steps * self.control_step
 
     def state(self) -> np.ndarray:
-        """(m, 3) poses: axle-midpoint x, y in scenario units, unwrapped heading in rad."""
+        """(m, 3) poses: axle-midpoint x, y in scenario units, unwrapped heading in rad;
+        with the pose noise, then the sensor faults' bias and noise (set_faults)."""
         if self._noise is None:
-            return self._pose.copy()
-        return self._pose + self._rng.normal(0.0, self._noise, size=(self.m, 3))
+            out = self._pose.copy()
+        else:
+            out = self._pose + self._rng.normal(0.0, self._noise, size=(self.m, 3))
+        if self._bias is not None:
+            out += self._bias
+        if self._fault_noise is not None:
+            out += self._fault_rng.standard_normal((self.m, 3)) * self._fault_noise
+        return out
+
+    def set_faults(self, bias=None, noise=None, wheel=None, torque=None, friction=None):
+        """The faults from now on (coopsim.sim.faults; None: none of that kind): sensor
+        ``bias`` and ``noise`` std (m, 3) on ``state()``; ``wheel`` (m, 2) codes, ``torque``
+        (m, 2) N m, ``friction`` (m,) in the model (coopsim.physics.faults). The plant's
+        model is its own copy: changing it touches no other plant."""
+        self._bias = bias
+        self._fault_noise = noise if noise is not None and noise.any() else None
+        if self._fault_noise is not None and not isinstance(self._fault_rng, np.random.Generator):
+            raise ConfigError("faults", "sensor noise needs a numpy Generator (rng=...)")
+        if self._model_faults is None:
+            if wheel is None and torque is None and friction is None:
+                return
+            from coopsim.physics.faults import ModelFaults
+
+            self._model_faults = ModelFaults(self.model, self._act, self._wheel_v)
+        self._model_faults.apply(wheel, torque, friction)
 
     def true_state(self) -> np.ndarray:
         """(m, 3) poses without measurement noise (what the record keeps)."""

@@ -55,6 +55,7 @@ class SavedRun:
     node_offset: int  # 1 when node 0 is the virtual agent, else 0
     proximity: object | None  # coopsim.sim.comms.ProximityTopology, for proximity runs
     n_graphs: int
+    faults: object | None = None  # coopsim.sim.faults.FaultPlan of the run, or None
 
     @property
     def m(self) -> int:
@@ -103,6 +104,8 @@ def load_run(out_dir: str | Path) -> SavedRun:
     if k_ok == 0:
         raise RenderError(f"{traj_path}: the first recorded pose is not finite; nothing to show")
     graphs, topology = topology_of(scn)
+    from coopsim.faults import plan_of
+
     return SavedRun(
         out_dir=out,
         name=scn.name,
@@ -126,6 +129,7 @@ def load_run(out_dir: str | Path) -> SavedRun:
         node_offset=1 if scn.virtual_agent is not None else 0,
         proximity=topology if scn.proximity is not None else None,
         n_graphs=len(graphs),
+        faults=plan_of(scn, topology),
     )
 
 
@@ -184,6 +188,8 @@ class FrameState:
     centre: np.ndarray | None  # (3,) desired centre pose (tracking), or None
     formation_error: float | None
     trail: list[np.ndarray]  # per robot, (k, 2) trail points ending at its position
+    faults: tuple[str, ...] = ()  # the faults active now, in words (status line)
+    robot_tags: tuple[str, ...] = ()  # per robot, what is wrong with it now ("" if nothing)
 
 
 class Sampler:
@@ -229,6 +235,9 @@ class Sampler:
             edges = (es.src, es.dst)
         else:
             edges = run.edge_sets[gi] if run.edge_sets else (np.zeros(0, int),) * 2
+        faults, tags = (), ()
+        if run.faults is not None:
+            edges, faults, tags = fault_view(run.faults, k, edges, run.m)
         centre = None if run.ref_pose is None else self._lerp(run.ref_pose, t)
         ghosts = None
         if self._offsets is not None:
@@ -254,7 +263,30 @@ class Sampler:
             centre=centre,
             formation_error=err,
             trail=trail,
+            faults=faults,
+            robot_tags=tags,
         )
+
+
+def fault_view(plan, k: int, edges, m: int):
+    """At tick k: the links that still carry messages (not down, no robot that left),
+    the active faults in words, and a tag per robot (coopsim.sim.faults.TAGS)."""
+    from coopsim.sim.faults import TAGS
+
+    active = plan.active(k)
+    src, dst = edges
+    up = plan.node_up(k)
+    down = plan.links_down(k)
+    keep = up[src] & up[dst]
+    if down:
+        keep &= np.array([(int(a), int(b)) not in down for a, b in zip(src, dst, strict=True)],
+                         dtype=bool)  # fmt: skip
+    tags = [""] * m
+    for e in active:
+        for r in e.robots:
+            if e.kind in TAGS and not tags[r]:
+                tags[r] = TAGS[e.kind]
+    return (src[keep], dst[keep]), tuple(e.label() for e in active), tuple(tags)
 
 
 def trail_ticks(xy: np.ndarray, n_seg: int) -> np.ndarray:

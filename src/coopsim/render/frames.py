@@ -52,8 +52,10 @@ class Panel:
         img = self.scene.draw(fs, camera, out=out)
         if self.labels:
             colours = self.scene.colors
+            tags = fs.robot_tags or ("",) * self.run.m
             for j, (x, y) in enumerate(self.scene.label_pixels(fs)):
-                rtext.draw_label(img, str(j + 1), x, y, colours[j])
+                text = f"{j + 1} {tags[j]}" if tags[j] else str(j + 1)  # a fault: say which
+                rtext.draw_label(img, text, x, y, colours[j])
         if self.text:
             rtext.draw_line(img, rtext.status_line(self.run, fs, self.label))
         return img

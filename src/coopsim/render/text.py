@@ -61,13 +61,16 @@ def graph_label(run: SavedRun, fs: FrameState) -> str:
 
 def status_line(run: SavedRun, fs: FrameState, label: str | None = None) -> str:
     """'t =  12.30 s | graph G2 of 2 | delay 0.1 s | loss 5% | formation error 1.23'
-    (the channel as :func:`coopsim.render.data.channel_label` words it)."""
+    (the channel as :func:`coopsim.render.data.channel_label` words it), and while faults
+    are active '| FAULT: robot 3 leaves the network' (docs/FAULTS.md)."""
     parts = [label] if label else []
     parts.append(f"t = {fs.t:6.2f} s")
     parts.append(graph_label(run, fs))
     parts.append(run.channel)
     if fs.formation_error is not None:
         parts.append(f"formation error {fs.formation_error:.3g}")
+    if fs.faults:  # docs/FAULTS.md
+        parts.append("FAULT: " + "; ".join(fs.faults))
     if run.status not in ("completed", "?") and fs.t >= run.t_end - 1e-9:
         parts.append(run.status)
     return " | ".join(parts)

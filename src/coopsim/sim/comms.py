@@ -22,6 +22,18 @@ jitter are whole numbers of control steps: see :func:`steps_of`.
 Topologies (:mod:`coopsim.sim.topology`): a fixed graph, a schedule of graphs (eq. 64,
 periodic, times), or a proximity graph recomputed from the robots' positions every tick.
 
+Faults (coopsim.sim.faults, docs/FAULTS.md). A robot that leaves the network sends and
+receives nothing and a link that is down carries nothing: both are multiplicative masks
+on the link weights (:meth:`Network.set_faults`, at the fault ticks only), so the
+receiver's sum runs over the remaining graph. A message sent while its link is down, or
+arriving while it is down, is lost; the receiver keeps the last message it had, as with
+loss, and uses it once the link is back until a newer one arrives. Delay spikes (extra
+whole ticks for the messages sent during the spike) and loss bursts (each message sent
+during the burst lost with its probability, drawn from the run's own stream) go through
+the link path's ring of messages due. A run takes the link path for the whole run when
+its own faults need it (delay spikes, loss bursts, or masks with a nonzero delay): each
+run of a batch still equals itself alone.
+
 Batches. The network carries B runs at once (a leading axis on every array): each run
 has its own channel (delays, jitter, loss) and its own random stream, and the runs share
 the link list (same graph structure; weights and schedules may differ). Each run's
@@ -102,6 +114,7 @@ class Network:
         m: int,
         channels: list[ChannelSpec],
         rngs: list[np.random.Generator],
+        faults: list | None = None,
     ):
         self.B = len(topologies)
         if not (len(channels) == len(rngs) == self.B):
@@ -120,7 +133,22 @@ class Network:
                 for c in channels
             ]
         )  # (B, L) ticks
-        self._random = [b for b, c in enumerate(channels) if c.jitter or c.loss != "none"]
+        plans = [None] * self.B if faults is None else list(faults)
+        # A run's faults that need the ring (coopsim.sim.faults): delay spikes and loss
+        # bursts, or masks on a delayed channel (messages sent while a link is down are
+        # lost, which reading the history cannot know).
+        ring = [
+            p is not None and (p.channel or (p.masks and c.max_delay > 0))
+            for p, c in zip(plans, channels, strict=True)
+        ]
+        self._random = [
+            b for b, c in enumerate(channels) if c.jitter or c.loss != "none" or ring[b]
+        ]
+        extra = max((p.max_extra_delay for p in plans if p is not None), default=0)
+        self._up: np.ndarray | None = None  # (B, L) link masks of the faults, or None
+        self._extra: np.ndarray | None = None  # (B, L) extra delay ticks, or None
+        self._burst: np.ndarray | None = None  # (B, L) loss probability of a burst
+        self._burst_runs: list[int] = []
         # Runs without jitter or loss hold, on each link, the message sent exactly its
         # delay ago (the initial one before that): read straight from the history. The
         # others go through the ring of messages due to arrive.
@@ -140,7 +168,7 @@ class Network:
         self._fixed_base = self._base[self._fixed_rows]  # (Bf, L)
         if self._lap_rows.size:
             self._setup_laplacians()
-        self.hlen = max(c.max_delay for c in channels) + 1
+        self.hlen = max(c.max_delay for c in channels) + extra + 1
         self._ring = self.hlen
         self._stamp = np.zeros((self.B, n_links), dtype=np.int64)  # newest stamp held
         # newest send tick due to arrive at tick a, in slot a % ring (-1: none)
@@ -161,9 +189,12 @@ class Network:
 
     def _setup_laplacians(self) -> None:
         """L (Ba, G, N, N) of each graph of the runs on the Laplacian path, whether each
-        node hears anyone (Ba, G, N), and their delays (Ba,)."""
+        node hears anyone (Ba, G, N), and their delays (Ba,); the graphs masked by the
+        faults' link masks where there are any."""
         rows, n = self._lap_rows, self.n_nodes
         w = self.links.weights[rows]  # (Ba, G, L)
+        if self._up is not None:
+            w = w * self._up[rows][:, None, :]
         lap = np.zeros((rows.size, w.shape[1], n, n))
         lap[:, :, self._dst, self._src] = -w
         idx = np.arange(n)
@@ -175,6 +206,19 @@ class Network:
         self._lap_delay = np.array([self.channels[b].delay for b in rows], dtype=np.int64)
         self._lap_all = rows.size == self.B
         self._ga = np.arange(rows.size)
+
+    def set_faults(self, state) -> None:
+        """The comms faults from this tick on (a coopsim.sim.faults.FaultState): link
+        masks, extra delays, loss bursts; called at the fault ticks only."""
+        changed = not _same(self._up, state.link_up)
+        self._up = state.link_up
+        self._extra = state.extra_delay
+        self._burst = state.loss
+        self._burst_runs = (
+            [] if state.loss is None else np.flatnonzero((state.loss > 0).any(axis=1)).tolist()
+        )
+        if changed and self._lap_rows.size:
+            self._setup_laplacians()
 
     def _push(self, k: int, y: np.ndarray) -> None:
         if self.history is None:  # constant history before t = 0
@@ -210,6 +254,8 @@ class Network:
         """(r (B, m, c), graph index (B,), ages (B, m)) at tick k (class docstring)."""
         self._push(k, y)
         w, graph = self.links.at(k, positions)
+        if self._up is not None:  # faults: robots that left, links down
+            w = w * self._up
         self._w = w
         if self._lap_rows.size and self._lap_all:
             r, age = self._through_laplacian(k, graph)
@@ -271,26 +317,31 @@ class Network:
 
     def _receive_random(self, k: int) -> None:
         """Runs with jitter or loss: the ring of messages due to arrive (class docstring)."""
-        delay = self._base.copy()
-        sent = np.ones(delay.shape, dtype=bool)
+        delay = self._base.copy() if self._extra is None else self._base + self._extra
+        sent = np.ones(delay.shape, dtype=bool) if self._up is None else self._up > 0
         n = self._src.size
         for b in self._random:  # each run from its own stream, as alone
             ch, rng = self.channels[b], self.rngs[b]
             if ch.jitter:
                 delay[b] += rng.integers(0, ch.jitter + 1, size=n)
             if ch.loss == "bernoulli":
-                sent[b] = ~(rng.random(n) < ch.p)
+                sent[b] &= ~(rng.random(n) < ch.p)
             elif ch.loss == "gilbert_elliott":
                 u = rng.random(n)
                 self._bad[b] = np.where(self._bad[b], u >= ch.p_bg, u < ch.p_gb)
                 loss = np.where(self._bad[b], ch.loss_bad, ch.loss_good)
-                sent[b] = ~(rng.random(n) < loss)
+                sent[b] &= ~(rng.random(n) < loss)
+        for b in self._burst_runs:  # a loss burst (faults), after the run's own draws
+            sent[b] &= ~(self.rngs[b].random(n) < self._burst[b])
         slot = (k + delay) % self._ring
         sent[self._not_random] = False  # those runs read the history directly
         bi, li = np.nonzero(sent)
         self._due[slot[bi, li], bi, li] = k  # k is newer than anything due there
         arrived = self._due[k % self._ring]  # (B, L)
-        bi, li = np.nonzero(arrived > self._stamp)
+        new = arrived > self._stamp
+        if self._up is not None:  # a link that is down now takes nothing in
+            new &= self._up > 0
+        bi, li = np.nonzero(new)
         if bi.size:
             s = arrived[bi, li]
             h = self.history[s % self.hlen, bi]  # (n_new, N, c)
@@ -299,3 +350,10 @@ class Network:
             other[bi, li] = h[np.arange(bi.size), self._src[li]]
             self._stamp[bi, li] = s
         self._due[k % self._ring] = -1
+
+
+def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    """Two optional arrays hold the same values (None: the defaults)."""
+    if a is None or b is None:
+        return a is b
+    return a.shape == b.shape and bool((a == b).all())

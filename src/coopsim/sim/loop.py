@@ -14,6 +14,13 @@ single run: the same code). Its phase order, written down once:
      10. record, then plant.step(c) holds c for dt (the plant checks its own health);
          s += lambda dt
 
+Faults (coopsim.sim.faults, docs/FAULTS.md): at a tick where some run's faults change,
+before phase 1, the new fault state goes to the comms layer (link masks, delay spikes,
+loss bursts) and to the plant (sensor bias and noise on the measurement of phase 1; wheel,
+torque and friction faults in the MuJoCo model); a stopped robot's command is zero after
+phase 8. The record keeps which robots are working at each tick. Without faults nothing
+of this runs.
+
 A run ends when its controller clock reaches its ``duration`` (exactly: a governed run's
 last lambda is cut to land on it), so a governed run takes longer in physical time; or
 when it diverges (a failed check or plant health). An ended run is frozen (its plant no
@@ -32,6 +39,7 @@ import numpy as np
 from coopsim.control.base import Controller, check_output
 from coopsim.errors import ConfigError
 from coopsim.sim.comms import Network
+from coopsim.sim.faults import NEVER, FaultSchedule
 from coopsim.sim.governor import Clock
 from coopsim.sim.plants import Plant
 from coopsim.sim.record import Record
@@ -135,6 +143,7 @@ class Loop:
 
     duration  s of controller time, a float or (B,) per run
     safety    one filter per run (or None)
+    faults    the runs' timed faults (coopsim.sim.faults.FaultSchedule), or None
     """
 
     def __init__(
@@ -149,6 +158,7 @@ class Loop:
         bound,
         clock: Clock | None = None,
         safety: list | None = None,
+        faults: FaultSchedule | None = None,
     ):
         if not getattr(controller, "batched", False):
             controller = SingleRun(controller)
@@ -190,6 +200,11 @@ class Loop:
         self._none.setflags(write=False)
         self._bound_min = float(self.bound.min())
         self._grid = self._rate is not None  # s on the fixed-rate grid
+        self.faults = faults
+        self._fault_tick = NEVER if faults is None else faults.next_tick
+        self._stopped: np.ndarray | None = None  # (B, m) robots whose command is zero
+        if faults is not None:
+            rec.track_working(np.array([p is not None for p in faults.plans]))
 
     @property
     def active(self) -> np.ndarray:
@@ -213,6 +228,8 @@ class Loop:
         if self.sensed is not None and self.sensed.k == self.k:
             return self.sensed
         k, s, ctl = self.k, self.s, self.controller
+        if k >= self._fault_tick:
+            self._apply_faults(k)
         with np.errstate(all="ignore"):  # an ended run's numbers may be anything
             y = self.plant.state()
             q = self.agents.to_chained(y)
@@ -225,6 +242,14 @@ class Loop:
         self.last = (r, graph, age)
         self.sensed = Sensed(k, y, q, r, graph, age)
         return self.sensed
+
+    def _apply_faults(self, k: int) -> None:
+        """The faults from tick k on: to the comms layer and the plant (module docstring)."""
+        state = self.faults.advance(k)
+        self._fault_tick = self.faults.next_tick
+        self.network.set_faults(state)
+        self.plant.set_faults(state)
+        self._stopped = state.stopped
 
     def step(self, command: np.ndarray | None = None) -> None:
         """One control tick (phases 1-10) of every active run: :meth:`sense`, then
@@ -271,10 +296,14 @@ class Loop:
                 cmd = cmd.copy()
                 for b in np.flatnonzero(active):
                     cmd[b] = self.safety[b].filter(y[b], cmd[b])
+            if self._stopped is not None:  # faults: a stopped robot's motors give nothing
+                cmd = np.where(self._stopped[:, :, None], 0.0, cmd)
             truth = plant.true_state()
             q_true = q if truth is y else agents.to_chained(truth)
             bad = self._check(k * self.dt, truth, cmd, active)
         rec.log_step(k, truth, q_true, s, u, cmd, lam, graph, age)
+        if self.faults is not None:
+            rec.working[k] = self.faults.working
         if bad.any():  # ended at tick k: keep the last good state as its final row
             for b in np.flatnonzero(bad):
                 if not np.isfinite(truth[b]).all():
@@ -314,6 +343,8 @@ class Loop:
         with np.errstate(invalid="ignore"):
             bad = self._check(k * self.dt, truth, np.zeros((self.B, self.m, 2)), runs)
         rec.log_state(k, runs, truth, q_true, self.s)
+        if rec.working is not None and k > 0:  # the final row: the last tick's robots
+            rec.working[k, runs] = rec.working[k - 1, runs]
         for b in np.flatnonzero(bad):
             if not np.isfinite(truth[b]).all():  # keep the last good state
                 rec.state[k, b], rec.q[k, b] = rec.state[k - 1, b], rec.q[k - 1, b]

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from coopsim.errors import DivergedError
+from coopsim.errors import ConfigError, DivergedError
 from coopsim.model.chained import (
     chained_inputs,
     chained_rhs,
@@ -69,6 +69,28 @@ class Plant:
         """Run b's plant parameters for the run summary. Default: none."""
         return {}
 
+    def set_faults(self, state) -> None:
+        """The sensor and robot faults from this tick on (a coopsim.sim.faults.FaultState,
+        (B, ...) arrays; called at the fault ticks only). Default: a plant that has none
+        to apply accepts a state without them and refuses one with them."""
+        if state.has_sensor or state.has_physics:
+            raise ConfigError(
+                "faults",
+                f"{type(self).__name__} applies no sensor or robot (wheel, torque, friction) "
+                "faults",
+            )
+
+
+def measured(x: np.ndarray, state, rngs) -> np.ndarray:
+    """x (B, m, d) as measured under the sensor faults of ``state`` (bias, then Gaussian
+    noise drawn from each noisy run's own generator in ``rngs``, one (m, d) draw a call)."""
+    out = x if state.bias is None else x + state.bias
+    if state.noise is not None:
+        out = out.copy() if out is x else out
+        for b in np.flatnonzero(state.noise.any(axis=(1, 2))):
+            out[b] += rngs[b].standard_normal(out.shape[1:]) * state.noise[b]
+    return out
+
 
 class KinematicPlant(Plant):
     """A kinematic plant advanced one control step at a time with the command held.
@@ -78,15 +100,30 @@ class KinematicPlant(Plant):
     ``state``).
     """
 
-    def __init__(self, advance, x0: np.ndarray, dt: float):
+    def __init__(self, advance, x0: np.ndarray, dt: float, rngs=None):
         self.advance = advance
         x = np.array(x0, dtype=float)
         self.x = x[None] if x.ndim == 2 else x
         self.B, self.m = self.x.shape[:2]
         self.dt = dt
+        self.rngs = rngs  # one Generator per run: sensor-fault noise (coopsim.sim.faults)
+        self._sensor = None  # the FaultState of sensor faults, or None
 
     def state(self) -> np.ndarray:
+        if self._sensor is None:
+            return self.x
+        return measured(self.x, self._sensor, self.rngs)
+
+    def true_state(self) -> np.ndarray:
         return self.x
+
+    def set_faults(self, state) -> None:
+        """Sensor faults (bias, noise) on ``state()``; no robot faults (dynamic only)."""
+        if state.has_physics:
+            raise ConfigError("faults", "wheel, torque and friction faults need dynamic mode")
+        if state.noise is not None and self.rngs is None:
+            raise ConfigError("faults", "sensor noise needs a Generator per run (rngs=...)")
+        self._sensor = state if state.has_sensor else None
 
     def step(self, cmd: np.ndarray, active: np.ndarray) -> None:
         new = self.advance(self.x, cmd, self.dt)
@@ -132,15 +169,19 @@ class SingleRunPlant(Plant):
     def describe(self, b: int = 0) -> dict:
         return self.plant.describe()
 
+    def set_faults(self, state) -> None:
+        self.plant.set_faults(**state.robot_faults(0))
+
     def __getattr__(self, name: str):  # model, data, set_markers ... of the wrapped plant
         if name == "plant":
             raise AttributeError(name)
         return getattr(self.plant, name)
 
 
-def kinematic_unicycle(poses0: np.ndarray, dt: float) -> KinematicPlant:
-    """Robots (56), stepped exactly (an arc per control step); poses0 (B, m, 3) or (m, 3)."""
-    return KinematicPlant(unicycle_arc_step, poses0, dt)
+def kinematic_unicycle(poses0: np.ndarray, dt: float, rngs=None) -> KinematicPlant:
+    """Robots (56), stepped exactly (an arc per control step); poses0 (B, m, 3) or (m, 3);
+    ``rngs`` one Generator per run for sensor-fault noise."""
+    return KinematicPlant(unicycle_arc_step, poses0, dt, rngs)
 
 
 def kinematic_chained(q0: np.ndarray, dt: float, substeps: int = 4) -> KinematicPlant:

@@ -6,7 +6,10 @@ physical time unless the run is time-governed), ``u`` (K, B, m, 2) chained input
 law, ``cmd`` (K, B, m, 2) plant commands as applied (after the governor and the safety
 filter), ``lam`` (K, B) the clock rate ds/dt, ``graph`` (K, B) active graph index (-1 for a
 proximity graph), ``age`` (K, B, m) age in ticks of the oldest message each agent used,
-plus per-step plant extras (wheel torques and the like). Each run has its own last tick
+plus per-step plant extras (wheel torques and the like); with faults, ``working``
+(K+1, B, m) bool, the robots working at each tick (not stopped, in the network, both
+wheels sound: coopsim.sim.faults), its last row that of the last tick. Each run has its
+own last tick
 ``end[b]`` (a run stops when its clock reaches its duration, or when it diverges):
 :meth:`arrays` gives run b's rows 0..end[b], as trajectory.npz holds them. The arrays grow
 (doubling) when a governed run needs more ticks than first allotted.
@@ -33,7 +36,15 @@ class Record:
         self.graph = np.zeros((0, B), dtype=np.int16)
         self.age = np.zeros((0, B, m), dtype=np.int32)
         self.extras: dict[str, np.ndarray] = {}
+        self.working: np.ndarray | None = None  # (K+1, B, m) bool, with faults only
         self.reserve(steps)
+
+    def track_working(self, runs: np.ndarray) -> None:
+        """Keep ``working`` (faults): every robot working until the loop says otherwise;
+        ``runs`` (B,) bool, the runs with faults, whose arrays hold it."""
+        if self.working is None:
+            self.working = np.ones((self.capacity + 1, *self.state.shape[1:3]), dtype=bool)
+        self._working_runs = np.asarray(runs, dtype=bool)
 
     def reserve(self, steps: int) -> None:
         """Room for ``steps`` ticks (``steps`` + 1 states); existing rows are kept."""
@@ -48,6 +59,8 @@ class Record:
         self.graph = _grow(self.graph, steps)
         self.age = _grow(self.age, steps)
         self.extras = {k: _grow(v, steps) for k, v in self.extras.items()}
+        if self.working is not None:
+            self.working = _grow(self.working, steps + 1)
         self.capacity = steps
 
     def log_step(self, k, state, q, s, u, cmd, lam, graph, age) -> None:
@@ -98,6 +111,8 @@ class Record:
             "age": self.age[:k, b],
         }
         out.update({f"extra_{key}": v[:k, b] for key, v in self.extras.items()})
+        if self.working is not None and self._working_runs[b]:
+            out["working"] = self.working[: k + 1, b]
         return out
 
 
