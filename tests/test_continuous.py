@@ -306,9 +306,12 @@ def test_zoh_stays_the_default_and_keeps_its_loop():
 
 @pytest.mark.parametrize("rel", scenario_files())
 def test_every_scenario_runs_briefly_in_continuous_hold(rel):
-    res = run_scenario(
-        scenario(rel, control_hold="continuous", duration=0.3, checks__enforce=False)
-    )
+    scn = scenario(rel, control_hold="continuous", duration=0.3, checks__enforce=False)
+    if scn.faults:  # timed faults act at control ticks: the sampled loop only
+        with pytest.raises(ConfigError, match="faults run with control_hold: zoh"):
+            run_scenario(scn)
+        return
+    res = run_scenario(scn)
     assert res.summary["status"] in ("completed", "diverged")
     assert len(res.arrays["t"]) >= 2
 

@@ -18,6 +18,7 @@ THEOREM = {
     "chained_n4_theorem8.yaml": "Theorem 8",
     "chained_n5_theorem2.yaml": "Theorem 2",
     "chained_n5_theorem8.yaml": "Theorem 8",
+    "faults_link_and_robot.yaml": "Theorem 8",
     "fig05_fast_wheels.yaml": "Theorem 5",
     "lossy_network.yaml": "Theorem 5",
     "paper/fig04_fixed_graph.yaml": "Theorem 1",
