@@ -121,7 +121,8 @@ def _rates(lam, gamma) -> tuple[complex, float]:
 
 def _crossing_residual(tau, r: float, phi: float, g: float):
     a = r * np.exp(g * tau)
-    return tau * np.sqrt(a * a - g * g) - np.arccos(g / a) + phi
+    c = g / a  # sqrt(a^2 - g^2) as a sqrt(1 - c^2): a^2 overflows for |lambda| ~ 1e300
+    return tau * a * np.sqrt(1.0 - c * c) - np.arccos(c) + phi
 
 
 def continuous_margin(lam, gamma: float = 0.0) -> tuple[float, float]:
@@ -150,7 +151,7 @@ def continuous_margin(lam, gamma: float = 0.0) -> tuple[float, float]:
         rtol=4 * np.finfo(float).eps,
     )
     a = r * math.exp(g * tau)
-    return float(tau), sign * math.sqrt(a * a - g * g)
+    return float(tau), sign * a * math.sqrt(1.0 - (g / a) ** 2)
 
 
 def rightmost_root(lam, tau: float, gamma: float = 0.0, branches: int = BRANCHES) -> complex:
