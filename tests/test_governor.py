@@ -116,3 +116,34 @@ def test_governor_errors_name_the_field(capsys):
         ("physics.time_scale=3.333", "physics.time_scale"),
     ):
         assert_cli_error(capsys, ["run", g, "--duration", "0.1"], [bad], msg)
+
+
+class _Runaway:
+    """A law whose command grows tenfold per controller second: at the governor's floor
+    its scaled command stays small, so only the law's own command shows the runaway."""
+
+    n_message = 1
+
+    def message(self, t, q):
+        return q[:, :1].copy()
+
+    def virtual_message(self, t):
+        return None
+
+    def control(self, t, q, r):
+        return np.tile([10.0 ** (2.0 * t), 0.0], (q.shape[0], 1))
+
+
+def test_a_law_running_away_under_the_governor_is_diverged_not_completed():
+    from coopsim import Simulation
+
+    sim = Simulation.from_yaml(
+        "scenarios/paper/fig04_fixed_graph.yaml",
+        sets=["duration=10", "governor.enabled=true", "governor.min_lambda=1e-6"],
+        controller=_Runaway(),
+    )
+    s = sim.run().summary
+    assert s["status"] == "diverged"
+    assert "the law's command beyond 1e+06 (runaway) before the time governor" in s["cause"]
+    # the clock stopped where the law crossed the bound: 10^(2 s) = 1e6 at s = 3
+    assert s["clock"]["controller_time_s"] == pytest.approx(3.0, abs=0.02)

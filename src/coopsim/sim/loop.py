@@ -275,6 +275,7 @@ class Loop:
         y, q, r, graph, age = sensed.y, sensed.q, sensed.r, sensed.graph, sensed.age
         with np.errstate(all="ignore"):
             lam = self._ones
+            law = None  # the law's own command where the governor scales it
             if command is not None:
                 cmd = np.asarray(command, dtype=float)
                 if cmd.shape != (self.B, self.m, 2):
@@ -287,6 +288,7 @@ class Loop:
                 if k == 0:
                     u = check_output("control", u, (self.B, self.m, 2))
                 cmd = agents.to_command(u, q)
+                law = cmd
                 if self.clock is not None:
                     lam = self.clock.rate(cmd, active)
                     if not self._grid:  # land on the duration
@@ -301,6 +303,8 @@ class Loop:
             truth = plant.true_state()
             q_true = q if truth is y else agents.to_chained(truth)
             bad = self._check(k * self.dt, truth, cmd, active)
+            if self.clock is not None and law is not None:
+                bad = bad | self._check_law(k * self.dt, law, active & ~bad)
         rec.log_step(k, truth, q_true, s, u, cmd, lam, graph, age)
         if self.faults is not None:
             rec.working[k] = self.faults.working
@@ -369,6 +373,22 @@ class Loop:
             with np.errstate(invalid="ignore"):
                 big_y, big_c = np.abs(y[b]).max(axis=1), np.abs(cmd[b]).max(axis=1)
             self.causes[int(b)] = (t, *_cause(y[b], cmd[b], big_y, big_c, self.bound[b]))
+        return bad
+
+    def _check_law(self, t: float, law: np.ndarray, runs: np.ndarray) -> np.ndarray:
+        """(B,) bool: the ``runs`` whose law asks beyond the bound before the governor
+        scales it down (a governor at governor.min_lambda hides a law running away)."""
+        big = np.abs(law).max(axis=2)  # (B, m)
+        if big.max() <= self._bound_min:
+            return self._none
+        bad = runs & ~(big.max(axis=1) <= self.bound)
+        for b in np.flatnonzero(bad):
+            self.causes[int(b)] = (
+                t,
+                f"the law's command beyond {self.bound[b]:g} (runaway) before the time "
+                f"governor scaled it: {big[b].max():.4g}",
+                int(np.argmax(big[b])) + 1,
+            )
         return bad
 
     def run(self) -> list[Outcome]:
