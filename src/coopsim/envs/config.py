@@ -24,6 +24,7 @@ from coopsim.errors import ConfigError
 
 __all__ = ["EnvSpec", "RewardSpec", "env_spec"]
 
+
 def env_spec(source=None, *, reward: dict | None = None, default: EnvSpec | None = None) -> EnvSpec:
     """The env settings from ``source`` (an EnvSpec; a dict of the ``env:`` section; or a
     YAML file whose one top-level key is ``env:``) or from ``reward`` (a dict of weights):
