@@ -28,8 +28,9 @@ pytestmark = pytest.mark.physics
 ROBOT_FILES = scenario_files("unicycle")
 GHOSTS = "physics.collide_robots=false"
 # The paper's laws as they are, straight to the wheels: no time governor, no safety filter
-# (the dynamic defaults turn both on; these tests pin what the raw laws do on robots).
-RAW = dict(governor__enabled="false", safety__enabled="false")
+# (the dynamic defaults turn both on; these tests pin what the raw laws do on robots), at
+# the scale the findings were measured at (0.025 m/unit; the default is now 0.1).
+RAW = dict(governor__enabled="false", safety__enabled="false", physics__scale=0.025)
 
 
 @pytest.mark.parametrize("rel", ROBOT_FILES)
@@ -50,7 +51,9 @@ def test_kinematic_limit_fast_stiff_wheels_follow_the_kinematic_trajectory():
         robot="{wheel_speed_limit: 60, friction: 2.0}",
     )
     kin = run_scenario(scenario("paper/fig10_virtual_tracking.yaml", **sets))
-    dyn = run_scenario(scenario("paper/fig10_virtual_tracking.yaml", **sets, **RAW), mode="dynamic")
+    dyn = run_scenario(
+        scenario("paper/fig10_virtual_tracking.yaml", **{**RAW, **sets}), mode="dynamic"
+    )
     assert dyn.summary["status"] == "completed"
     dev = np.hypot(*(kin.arrays["state"][..., :2] - dyn.arrays["state"][..., :2]).T)
     after = kin.arrays["t"] >= 1.0

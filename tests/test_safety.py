@@ -17,7 +17,7 @@ from coopsim.model.chained import unicycle_arc_step
 from coopsim.physics.footprint import robot_footprint
 from coopsim.physics.robot import RobotParams
 
-SCALE = 0.025  # m per scenario unit (physics.scale's default)
+SCALE = 0.025  # m per scenario unit (the tests were written at 0.025; the default is 0.1)
 DT = 0.01  # s, the default control step
 ROBOT = RobotParams()
 FOOT = robot_footprint(ROBOT)

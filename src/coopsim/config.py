@@ -316,7 +316,7 @@ class PhysicsSpec(_Model):
     (the same paths, kappa times slower; docs/PHYSICS.md)."""
 
     timestep: PositiveFloat = 0.002
-    scale: PositiveFloat = 0.025
+    scale: PositiveFloat = 0.1
     pose_noise: NonNegFloat = 0.0
     heading_noise: NonNegFloat = 0.0
     collide_robots: bool = True

@@ -179,10 +179,17 @@ def warnings(summary: dict) -> list[str]:
         per_robot = np.asarray(frac).max(axis=1)  # the worse wheel of each robot
         if per_robot.max() > SATURATION_WARN:
             j = int(np.argmax(per_robot))
+            lam = (summary.get("clock") or {}).get("lambda_min")
+            governed = lam is not None and summary["clock"].get("fraction_slowed", 0) > 0
             fix = (
-                "turn the time governor on (--set governor.enabled=true), slow the "
-                "controller with --set physics.time_scale=K (coopsim check gives the "
-                "smallest K), or raise robot.wheel_speed_limit"
+                (
+                    f"the time governor was on (lambda down to {lam:.3g}): lower "
+                    "governor.min_lambda, or raise robot.wheel_speed_limit"
+                    if governed
+                    else "turn the time governor on (--set governor.enabled=true), slow "
+                    "the controller with --set physics.time_scale=K (coopsim check gives "
+                    "the smallest K), or raise robot.wheel_speed_limit"
+                )
                 if key == "speed_saturated"
                 else "raise robot.torque_limit, slow down (governor.accel, physics.time_scale) "
                 "or use robot.drive=torque"

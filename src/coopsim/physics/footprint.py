@@ -43,7 +43,8 @@ from coopsim.physics.robot import ROBOT_XML, RobotParams
 # and 0.22 m/s), the wheel servos' lag and slip in the dynamic plant (a few millimetres at
 # the Burger's accelerations), measurement noise on the poses (physics.pose_noise, set
 # per scenario) and MuJoCo's soft contacts (~0.1 mm). 15 mm keeps the paper's formation
-# (neighbours 0.29 m apart at scale 0.025) clear of the default D = 0.226 m.
+# (neighbours 0.29 m apart even at scale 0.025; 1.17 m at the default 0.1) clear of the
+# default D = 0.226 m.
 SAFETY_CLEARANCE = 0.015
 
 _ORIENTATION = ("quat", "axisangle", "euler", "xyaxes", "zaxis")

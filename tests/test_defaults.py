@@ -1,0 +1,71 @@
+"""The dynamic defaults carry the paper's scenarios (issue: real robots): with the time
+governor and the safety filter on (the dynamic defaults) and the default scale 0.1 m per
+unit, every robot scenario runs on MuJoCo robots without a tip, a MuJoCo warning, two
+robots closer than the filter's D, or a wheel at its speed limit on more than 1% of the
+ticks; Fig. 10 in full comes into formation next to the kinematic run.
+
+The full-length runs behind the README's table are in experiments/real_robots.py; one
+case does not pass there (Fig. 5 in full: docs/PHYSICS.md, "what is left").
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from coopsim.runner import run_compare, run_scenario
+
+from conftest import scenario, scenario_files
+
+pytestmark = pytest.mark.physics
+
+ROBOT_FILES = scenario_files("unicycle")
+# The filter keeps D between two safety points exactly at the ticks (a sampled-data
+# barrier); between ticks a pair may close by what the held command moves it in one
+# control step against the barrier's rate, a few micrometres here: allow 1e-4 m.
+MARGIN_TOL_M = 1e-4
+SATURATION_MAX = 0.01
+
+
+def _assert_physically_fine(summary: dict) -> None:
+    assert summary["status"] == "completed", summary.get("cause")
+    safety = summary["safety"]
+    assert safety["qp_failures"] == 0
+    if safety["min_margin_m"] is not None:
+        assert safety["min_margin_m"] >= -MARGIN_TOL_M
+    sat = np.asarray(summary["saturation"]["speed_saturated"])
+    assert sat.max() <= SATURATION_MAX
+    assert not [w for w in summary["warnings"] if "saturat" in w or "at its limit" in w]
+
+
+@pytest.mark.parametrize("rel", ROBOT_FILES)
+def test_every_robot_scenario_at_the_dynamic_defaults(rel):
+    """Two seconds of controller time (the governor may stretch them several times in
+    physical time): the first close passes of Figs. 4 and 10 fall in them (t = 1.9 s)."""
+    scn = scenario(rel, duration=2.0)
+    res = run_scenario(scn, mode="dynamic")
+    s = res.summary
+    if not scn.physics.collide_robots:  # the scenario lets robots pass through each other
+        assert s.get("safety") is None
+        assert s["status"] == "completed", s.get("cause")
+        return
+    assert s["clock"]["controller_time_s"] == pytest.approx(2.0)
+    _assert_physically_fine(s)
+
+
+@pytest.mark.slow
+def test_fig10_in_full_at_the_defaults_comes_into_formation(tmp_path):
+    """Measured: kinematic 0.052 / 0.0145 (formation / centroid error at s = 60 s),
+    dynamic 0.067 / 0.021 with a 2.7x slow-down, the filter on 7% of the ticks, the closest
+    two robots 0.2 mm beyond D."""
+    run_compare(scenario("paper/fig10_virtual_tracking.yaml"), tmp_path)
+    kin = json.loads((tmp_path / "kinematic" / "summary.json").read_text())
+    dyn = json.loads((tmp_path / "dynamic" / "summary.json").read_text())
+    assert kin["status"] == "completed"
+    _assert_physically_fine(dyn)
+    assert dyn["metrics"]["formation_error"]["final"] < 0.1  # from 21.6; kinematic 0.052
+    assert dyn["metrics"]["centroid_error"]["final"] < 0.05  # kinematic 0.0145
+    assert dyn["clock"]["slow_down"] < 4.0
+    assert dyn["safety"]["changed_fraction"] > 0.0  # the filter did act: the paths cross
