@@ -545,10 +545,6 @@ def safety_of(built: Built, mode: str):
 
     p = robot_params(scn)
     foot = robot_footprint(p)
-    # With the governor on, the filter's wheel rows keep the governor's margin: a steered
-    # command then leaves the wheels the same headroom below their limit as the law's
-    # (the servo needs it to follow; a command at the limit reads as saturation).
-    headroom = scn.governor.margin if governor_on(scn, mode) else 1.0
     return SafetyFilter(
         built.m,
         distance=sp.distance if sp.distance is not None else foot.safety_distance(),
@@ -558,6 +554,6 @@ def safety_of(built: Built, mode: str):
         wheel_radius=p.wheel_radius,
         half_track=p.track / 2.0,
         scale=scn.physics.scale,
-        wheel_speed_limit=headroom * p.wheel_speed_limit,
+        wheel_speed_limit=p.wheel_speed_limit,
         arena=sp.arena,
     )

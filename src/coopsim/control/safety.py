@@ -194,6 +194,7 @@ class SafetyFilter:
         self._wheels = np.array([[self.scale, self.scale], [-half_track, half_track]])
         self._wheel_lim = float(wheel_speed_limit) * float(wheel_radius)  # m/s at the rim
         self._wheel_check = self._wheel_lim * (1.0 + WHEEL_TOL)
+        self._wheel_inside = self._wheel_lim * (1.0 - WHEEL_TOL)
         # the fastest a safety point moves within the wheel limits (units/s): |u| is convex
         # in (v1, v2), so its maximum over the wheel-limit diamond is at a corner
         self._u_max = max(
@@ -394,6 +395,13 @@ class SafetyFilter:
         w = tick.e[solved].conj() * u[solved]
         out[solved, 0] = w.real
         out[solved, 1] = w.imag / self.projection
+        # The solver meets the wheel rows to ~1e-9: scale a solution that is over by that
+        # much back inside, so that the drive never clamps (nor counts as saturated) a
+        # command that only rounding put beyond the limit.
+        peak = np.abs(out[solved] @ self._wheels).max(axis=1)
+        over = peak > self._wheel_inside
+        if over.any():
+            out[np.flatnonzero(solved)[over]] *= (self._wheel_inside / peak[over])[:, None]
         if stopped.any():
             out[stopped] = 0.0
             self._fallbacks += 1
