@@ -161,10 +161,8 @@ def parts_of(
         if B != 1:
             raise ConfigError("controller", "a user's controller drives batches of one run")
         ctl = controller
-    elif hold == "continuous":
-        ctl = continuous.controller_of(builts)
     else:
-        ctl = controller_of(builts)
+        ctl = controller_of(builts, continuous=hold == "continuous")
     network = (continuous.streams_of if hold == "continuous" else network_of)(builts, comms_rngs)
     plans = [b.faults for b in builts]
     faults = None if hold == "continuous" else schedule_of(plans, network.links)

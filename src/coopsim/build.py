@@ -421,13 +421,19 @@ def _law_needs(scn: Scenario, key: str) -> bool:
     return (c.mu is not None or c.eigenvalues is not None) if key == "mu" else c.alpha is not None
 
 
-def controller_of(built: Built | list[Built]) -> Controller:
+def controller_of(built: Built | list[Built], *, continuous: bool = False) -> Controller:
     """The scenario's built-in controller, for one run or a batch of runs (each with its
     own gains, clock and reference): the sigma-process (Problem 1, Theorems 1-6) or the
-    backstepping tracking law (Problem 2, Theorems 7-12), sampled every control step."""
+    backstepping tracking law (Problem 2, Theorems 7-12), sampled every control step; for
+    ``control_hold: continuous`` the sigma-process with eta itself (hold 0) or
+    :class:`coopsim.sim.continuous.SmoothTracking`."""
     builts = built if isinstance(built, list) else [built]
     first = builts[0]
-    step = np.array([b.controller_step for b in builts])
+    step = 0.0 if continuous else np.array([b.controller_step for b in builts])
+    if continuous and first.scenario.problem != "stationary":
+        from coopsim.sim.continuous import SmoothTracking
+
+        return SmoothTracking(builts)
     if first.scenario.problem == "stationary":
         from coopsim.control.sigma import SigmaProcessController
 

@@ -499,24 +499,6 @@ class SmoothTracking(TrackingController):
         return qd, w, w2
 
 
-def controller_of(builts):
-    """The scenario's law for the continuous hold: the sigma-process with eta itself
-    (hold 0), or :class:`SmoothTracking`."""
-    first = builts[0]
-    if first.scenario.problem == "stationary":
-        from coopsim.control.sigma import SigmaProcessController
-
-        return SigmaProcessController(
-            first.n,
-            np.array([b.scenario.controller.gamma for b in builts]),
-            np.array([b.scenario.controller.beta for b in builts]),
-            np.stack([b.mu for b in builts]),
-            [b.virtual for b in builts],
-            0.0,
-        )
-    return SmoothTracking(builts)
-
-
 # --- the loop --------------------------------------------------------------------------
 
 
