@@ -194,7 +194,8 @@ def _check_rates(gamma: float, lam: float) -> tuple[float, float]:
 
 def _crossing_residual(tau, gamma: float, lam: float):
     a = lam * np.exp(tau * gamma)
-    return tau * np.sqrt(a * a - gamma * gamma) - np.arccos(gamma / a)
+    c = gamma / a  # sqrt(a^2 - gamma^2) as a sqrt(1 - c^2): a^2 overflows for lambda ~ 1e300
+    return tau * a * np.sqrt(1.0 - c * c) - np.arccos(c)
 
 
 @functools.lru_cache(maxsize=4096)
