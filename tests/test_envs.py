@@ -321,6 +321,7 @@ def test_collision_cost_is_the_footprints_overlap():
         "formation": [[0.0, 0.0], [gap, 0.0], [40.0, 40.0]],
     }
     data.update(name="overlap", duration=0.05)
+    data["physics"] = {**data.get("physics", {}), "scale": scale}
     data["checks"] = {"enforce": False}
     env = CoopEnv(parse_scenario(data))
     env.reset(seed=0)
@@ -333,7 +334,8 @@ def test_collision_cost_is_the_footprints_overlap():
 
 
 def test_safety_cost_measures_the_filters_intervention():
-    env = CoopEnv(scenario(FIG04, duration=2), mode="dynamic")  # filter on by default
+    # filter on by default; at 0.025 m/unit (8.8 units/s of wheel) the robots meet in 1 s
+    env = CoopEnv(scenario(FIG04, duration=2, physics__scale=0.025), mode="dynamic")
     env.reset(seed=0)
     robots = env.sim.state
     seen = 0.0

@@ -42,8 +42,9 @@ BASE = {
     "controller": {"gamma": 1.0, "beta": 1.0, "mu": [-3.0]},
 }
 VIRTUAL = {"virtual_agent": {"to": "all", "weight": 5.0, "law": "fixed"}}
-# The raw law on the robots, physical time = controller time (no governor, no filter).
-RAW = {"governor": {"enabled": False}, "safety": {"enabled": False}}
+# The raw law on the robots, physical time = controller time (no governor, no filter), at
+# the scale the dynamic tests were written for (0.025 m/unit; the default is 0.1).
+RAW = {"governor": {"enabled": False}, "safety": {"enabled": False}, "physics": {"scale": 0.025}}
 
 
 def scn(faults=(), **top):

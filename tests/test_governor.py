@@ -119,8 +119,9 @@ def test_governor_errors_name_the_field(capsys):
 
 
 class _Runaway:
-    """A law whose command grows tenfold per controller second: at the governor's floor
-    its scaled command stays small, so only the law's own command shows the runaway."""
+    """A law whose command grows a millionfold per controller second: at the governor's
+    floor (0.01) its scaled command is a hundredth of it, so only the law's own command
+    shows the runaway at s = 1."""
 
     n_message = 1
 
@@ -131,7 +132,7 @@ class _Runaway:
         return None
 
     def control(self, t, q, r):
-        return np.tile([10.0 ** (2.0 * t), 0.0], (q.shape[0], 1))
+        return np.tile([10.0 ** (6.0 * t), 0.0], (q.shape[0], 1))
 
 
 def test_a_law_running_away_under_the_governor_is_diverged_not_completed():
@@ -139,11 +140,14 @@ def test_a_law_running_away_under_the_governor_is_diverged_not_completed():
 
     sim = Simulation.from_yaml(
         "scenarios/paper/fig04_fixed_graph.yaml",
-        sets=["duration=10", "governor.enabled=true", "governor.min_lambda=1e-6"],
+        sets=["duration=10", "governor.enabled=true"],
         controller=_Runaway(),
     )
-    s = sim.run().summary
+    res = sim.run()
+    s = res.summary
     assert s["status"] == "diverged"
     assert "the law's command beyond 1e+06 (runaway) before the time governor" in s["cause"]
-    # the clock stopped where the law crossed the bound: 10^(2 s) = 1e6 at s = 3
-    assert s["clock"]["controller_time_s"] == pytest.approx(3.0, abs=0.02)
+    assert s["clock"]["controller_time_s"] < 1.0  # (v1, v2) = map of (u1, u2): before s = 1
+    assert s["clock"]["lambda_min"] == pytest.approx(0.01)  # at the floor
+    # what reached the plant stayed a hundred times below the bound: only the law ran away
+    assert np.abs(res.arrays["cmd"]).max() < 1e5

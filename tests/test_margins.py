@@ -107,7 +107,9 @@ def test_rightmost_root_against_a_spectral_method(lam, gamma):
     tau = 0.9 * continuous_margin(lam, gamma)[0]
     lw = rightmost_root(lam, tau, gamma)
     sp = _chebyshev_rightmost(lam, tau, gamma)
-    assert abs(lw - sp) < 1e-6 * max(1.0, abs(lw)), (lw, sp)
+    # a real lambda's roots come in conjugate pairs, equally rightmost: either one
+    gap = abs(lw - sp) if isinstance(lam, complex) else min(abs(lw - sp), abs(lw - sp.conjugate()))
+    assert gap < 1e-6 * max(1.0, abs(lw)), (lw, sp)
 
 
 # --------------------------------------------------------------------- sampled data

@@ -35,7 +35,8 @@ TICKS = 100
 
 
 def _builts(variants=VARIANTS, rel=FIG05):
-    return [build(scenario(rel, **sets)) for sets in variants]
+    # at the scale these worlds were written for (the default is 0.1 m/unit)
+    return [build(scenario(rel, **{"physics__scale": 0.025, **sets})) for sets in variants]
 
 
 def _rngs(n: int) -> list[np.random.Generator]:
