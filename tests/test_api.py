@@ -10,6 +10,7 @@ import pytest
 import coopsim
 from coopsim import Simulation
 from coopsim.errors import ConfigError
+from user_laws import DriftConsensus
 
 from conftest import SCENARIOS
 
@@ -78,16 +79,8 @@ def test_save_writes_the_cli_outputs(tmp_path):
     assert (tmp_path / "trajectory.npz").is_file()
 
 
-class Consensus:
-    """Plain consensus on (q1, q2): a user's law, not one of the paper's."""
-
-    n_message = 2
-
-    def message(self, t, q):
-        return q[:, :2].copy()
-
-    def virtual_message(self, t):
-        return None
+class Consensus(DriftConsensus):
+    """Plain consensus on (q1, q2), no drift: a user's law, not one of the paper's."""
 
     def control(self, t, q, r):
         return -r

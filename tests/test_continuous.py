@@ -25,6 +25,7 @@ from coopsim.runner import run_batch, run_scenario
 from coopsim.sim.comms import FixedTopology
 from coopsim.sim.continuous import ContinuousLoop, History, StreamChannel, Streams
 from coopsim.simulation import Simulation
+from user_laws import DriftConsensus
 
 from conftest import SCENARIOS, assert_cli_error, scenario, scenario_files
 
@@ -268,21 +269,6 @@ def test_the_simulation_api_and_a_users_command():
     assert np.allclose(sim.state[:, 0], x0[:, 0] + chord * np.cos(x0[:, 2] + 0.0025), atol=1e-12)
     res = sim.run()
     assert res.summary["status"] == "completed" and res.arrays["t"][-1] == pytest.approx(0.5)
-
-
-class DriftConsensus:
-    """A user's law (single-run interface): consensus on (q1, q2), a drift of 0.5 in q1."""
-
-    n_message = 2
-
-    def message(self, t, q):
-        return q[:, :2].copy()
-
-    def virtual_message(self, t):
-        return None
-
-    def control(self, t, q, r):
-        return np.column_stack([0.5 - r[:, 0], -r[:, 1]])
 
 
 def test_a_users_controller_with_delay():

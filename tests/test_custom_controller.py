@@ -8,21 +8,7 @@ from coopsim.model.graphs import Digraph
 from coopsim.sim.comms import ChannelSpec, FixedTopology, Network
 from coopsim.sim.loop import simulate
 from coopsim.sim.plants import ChainedAgents, kinematic_chained
-
-
-class DriftConsensus:
-    """Plain consensus on (q1, q2) with a common drift in q1: not one of the paper's laws."""
-
-    n_message = 2
-
-    def message(self, t, q):
-        return q[:, :2].copy()
-
-    def virtual_message(self, t):
-        return None
-
-    def control(self, t, q, r):
-        return np.column_stack([0.5 - r[:, 0], -r[:, 1]])
+from user_laws import DriftConsensus
 
 
 def test_user_controller_runs_in_the_loop():

@@ -102,17 +102,11 @@ class Parts:
     faults: FaultSchedule | None = None  # the runs' timed faults (coopsim.sim.faults)
 
     def loop(self) -> Loop:
-        if self.hold == "continuous":
-            return continuous.ContinuousLoop(
-                self.plant,
-                self.agents,
-                self.controller,
-                self.network,
-                duration=self.duration,
-                dt=self.dt,
-                bound=self.bound,
-            )
-        return Loop(
+        # the continuous hold has no governor, filter or faults (refused at build)
+        zoh = self.hold != "continuous"
+        kind = Loop if zoh else continuous.ContinuousLoop
+        extra = dict(clock=self.clock, safety=self.safety, faults=self.faults) if zoh else {}
+        return kind(
             self.plant,
             self.agents,
             self.controller,
@@ -120,9 +114,7 @@ class Parts:
             duration=self.duration,
             dt=self.dt,
             bound=self.bound,
-            clock=self.clock,
-            safety=self.safety,
-            faults=self.faults,
+            **extra,
         )
 
 
