@@ -57,30 +57,21 @@ from coopsim.control.tracking import TrackingController
 from coopsim.errors import ConfigError
 from coopsim.model.chained import chained_rhs, unicycle_rhs
 from coopsim.model.reference import UnicycleReference
+from coopsim.sim.comms import ChannelSpec
 from coopsim.sim.loop import Loop
 from coopsim.sim.plants import KinematicPlant, UnicycleAgents
 from coopsim.sim.topology import LinkWeights
 
 
 @dataclass(frozen=True)
-class StreamChannel:
-    """The channel of a continuous-hold run, in seconds (built by
+class StreamChannel(ChannelSpec):
+    """The channel of a continuous-hold run: :class:`coopsim.sim.comms.ChannelSpec`'s
+    fields with the delays in seconds, not whole steps (built by
     :func:`coopsim.build.channel_of`; construct it with keywords)."""
 
     delay: float = 0.0
     link_delay: np.ndarray | None = None  # (n_nodes, n_nodes) s, [receiver, sender]
     jitter: float = 0.0
-    loss: str = "none"  # none | bernoulli | gilbert_elliott
-    p: float = 0.0
-    p_gb: float = 0.0
-    p_bg: float = 1.0
-    loss_good: float = 0.0
-    loss_bad: float = 1.0
-
-    @property
-    def ideal(self) -> bool:
-        """Same delay on every link, no jitter, no loss: the paper's channel."""
-        return self.link_delay is None and self.jitter == 0 and self.loss == "none"
 
     @property
     def max_delay(self) -> float:
