@@ -616,11 +616,8 @@ class ContinuousLoop(Loop):
                 new = self._advance(held, tt, x, f1, np.full((1, self.B), (k + 1) * h))
         bad = self._check(t, x, cmd, active)
         rec.log_step(k, x, q, tt, u, cmd, np.ones(self.B), graph, age)
-        if bad.any():  # ended at tick k: keep the last good state as its final row
-            for b in np.flatnonzero(bad):
-                if not np.isfinite(x[b]).all():
-                    rec.state[k, b] = rec.state[max(k - 1, 0), b]
-                    rec.q[k, b] = rec.q[max(k - 1, 0), b]
+        if bad.any():  # ended at tick k
+            self._keep_last_good(bad, k, x)
             self._end(bad, k, "diverged")
             active = active & ~bad
         plant.x = new if active.all() else np.where(active[:, None, None], new, x)

@@ -308,11 +308,8 @@ class Loop:
         rec.log_step(k, truth, q_true, s, u, cmd, lam, graph, age)
         if self.faults is not None:
             rec.working[k] = self.faults.working
-        if bad.any():  # ended at tick k: keep the last good state as its final row
-            for b in np.flatnonzero(bad):
-                if not np.isfinite(truth[b]).all():
-                    rec.state[k, b] = rec.state[max(k - 1, 0), b]
-                    rec.q[k, b] = rec.q[max(k - 1, 0), b]
+        if bad.any():  # ended at tick k
+            self._keep_last_good(bad, k, truth)
             self._end(bad, k, "diverged")
             active = active & ~bad
         failed = plant.step(cmd, active)
@@ -349,11 +346,18 @@ class Loop:
         rec.log_state(k, runs, truth, q_true, self.s)
         if rec.working is not None and k > 0:  # the final row: the last tick's robots
             rec.working[k, runs] = rec.working[k - 1, runs]
-        for b in np.flatnonzero(bad):
-            if not np.isfinite(truth[b]).all():  # keep the last good state
-                rec.state[k, b], rec.q[k, b] = rec.state[k - 1, b], rec.q[k - 1, b]
+        self._keep_last_good(bad, k, truth)
         self._end(runs & ~bad, k, "completed")
         self._end(bad, k, "diverged")
+
+    def _keep_last_good(self, bad: np.ndarray, k: int, state: np.ndarray) -> None:
+        """Row k of each ``bad`` run whose ``state`` is not finite: the row before (the
+        last good state is its final row)."""
+        rec = self.record
+        for b in np.flatnonzero(bad):
+            if not np.isfinite(state[b]).all():
+                rec.state[k, b] = rec.state[max(k - 1, 0), b]
+                rec.q[k, b] = rec.q[max(k - 1, 0), b]
 
     def _end(self, runs: np.ndarray, k: int, status: str) -> None:
         self.ended |= runs
