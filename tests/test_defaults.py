@@ -22,10 +22,10 @@ from conftest import scenario, scenario_files
 pytestmark = pytest.mark.physics
 
 ROBOT_FILES = scenario_files("unicycle")
-# The filter keeps D between two safety points exactly at the ticks (a sampled-data
-# barrier); between ticks a pair may close by what the held command moves it in one
-# control step against the barrier's rate, a few micrometres here: allow 1e-4 m.
-MARGIN_TOL_M = 1e-4
+# The filter keeps D between two safety points at the ticks (a sampled-data barrier);
+# between ticks a held command may close a pair a little further. Every dynamic run at the
+# defaults measured so far stayed beyond D (closest: +0.13 mm); allow 10 micrometres.
+MARGIN_TOL_M = 1e-5
 SATURATION_MAX = 0.01
 
 
