@@ -132,7 +132,9 @@ def test_sigterm_during_compare_keeps_both_runs_and_the_comparison(tmp_path):
 
 def test_sigterm_stops_a_sweep_keeping_its_rows_and_resume_completes(tmp_path):
     out = tmp_path / "sw"
-    opts = "--duration 40 --quiet --param comms.delay=0:0.15:0.01 --workers 2 --no-plots"
+    # --batch 1: one row per run, so the rows arrive one by one (batched workers write
+    # theirs in chunks, and the signal could land after the last one)
+    opts = "--duration 40 --quiet --param comms.delay=0:0.15:0.01 --workers 2 --batch 1 --no-plots"
     cmd = ["sweep", FIG05, *opts.split(), "--out", out]
     proc = _coopsim(*cmd)
     csv = out / "results.csv"
@@ -381,6 +383,7 @@ def test_sigkill_in_the_middle_of_a_row_resumes_with_no_row_lost_or_repeated(tmp
 def test_sigkill_at_any_moment_of_a_parallel_sweep_resumes_exactly_once(tmp_path):
     out = tmp_path / "sw"
     args = ["sweep", FIG05, "--duration", "60", "--quiet", "--no-plots", "--workers", "2"]
+    args += ["--batch", "1"]  # one row per run: the rows arrive one by one, not in chunks
     args += ["--param", "comms.delay=0:0.15:0.01", "--out", str(out)]
     proc = _coopsim(*args)
     csv = out / "results.csv"
