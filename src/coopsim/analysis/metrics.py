@@ -18,6 +18,11 @@ angles, chained-state units for q.
 With faults (docs/FAULTS.md) every metric runs over the robots still working at each
 tick (``working`` (..., m) bool: not stopped, in the network, both wheels sound): means,
 maxima and the RMS over them only; NaN at a tick where none works.
+
+Without faults the metrics run on :func:`_cols`, the robot and component axes moved to
+the front: numpy is slow over tiny trailing axes (m = 5, c = 3) and a batch's record is
+(K+1, B, m, c), so each operation there runs long rows instead. Every sum keeps numpy's
+order of the plain formulas (bit for bit), and a run's series are those of its rows alone.
 """
 
 from __future__ import annotations
@@ -44,13 +49,29 @@ def _max(x: np.ndarray, w: np.ndarray | None, axis) -> np.ndarray:
     return np.where(w.any(axis=-1), out, np.nan)
 
 
+def _cols(x: np.ndarray, like: np.ndarray | None = None) -> np.ndarray:
+    """x (..., m, c) as (m, c, ...): a contiguous copy, or a view broadcast to ``like``'s
+    shape (a small array such as the offsets or the limit c: not copied)."""
+    if like is None:
+        return np.moveaxis(x, (-2, -1), (0, 1)).copy()  # a copy: callers write into it
+    return np.moveaxis(np.broadcast_to(x, like.shape), (-2, -1), (0, 1))
+
+
+def _mean0(xt: np.ndarray) -> np.ndarray:
+    """The mean over the robot axis of xt (m, c, ...), robot by robot in order."""
+    return xt.sum(axis=0) / xt.shape[0]
+
+
 def formation_error(poses: np.ndarray, offsets: np.ndarray, working=None) -> np.ndarray:
     r = poses[..., :2]
     if working is None:
-        dev = (r - r.mean(axis=-2, keepdims=True)) - (
-            offsets - offsets.mean(axis=-2, keepdims=True)
-        )
-        return np.sqrt((dev**2).sum(axis=-1).mean(axis=-1))
+        offsets = np.asarray(offsets)
+        rt = _cols(r)  # (m, 2, ...)
+        ot = _cols(offsets - offsets.mean(axis=-2, keepdims=True), like=r)
+        dev = (rt - _mean0(rt)) - ot
+        np.square(dev, out=dev)
+        sq = np.moveaxis(dev[:, 0] + dev[:, 1], 0, -1).copy()  # (..., m): numpy's order
+        return np.sqrt(sq.mean(axis=-1))  # of a mean over a contiguous axis (pairwise)
     offsets = np.broadcast_to(offsets, r.shape)
     dev = (r - _mean(r, working)) - (offsets - _mean(offsets, working))
     sq = (dev**2).sum(axis=-1)
@@ -61,16 +82,25 @@ def formation_error(poses: np.ndarray, offsets: np.ndarray, working=None) -> np.
 def heading_spread(poses: np.ndarray, working=None) -> np.ndarray:
     th = poses[..., 2]
     if working is None:
-        return th.max(axis=-1) - th.min(axis=-1)
+        tht = _cols(poses[..., 2:])[:, 0]  # (m, ...)
+        return tht.max(axis=0) - tht.min(axis=0)
     out = np.where(working, th, -np.inf).max(axis=-1) - np.where(working, th, np.inf).min(-1)
     return np.where(working.any(axis=-1), out, np.nan)
 
 
 def disagreement(q: np.ndarray, working=None) -> np.ndarray:
+    if working is None:
+        qt = _cols(q)
+        dev = np.subtract(qt, _mean0(qt), out=qt)
+        return np.abs(dev, out=dev).max(axis=(0, 1))
     return _max(np.abs(q - _mean(q, working)), working, (-1, -2))
 
 
 def limit_error(q: np.ndarray, c: np.ndarray, working=None) -> np.ndarray:
+    if working is None:
+        qt = _cols(q)
+        dev = np.subtract(qt, _cols(np.asarray(c), like=q), out=qt)
+        return np.abs(dev, out=dev).max(axis=(0, 1))
     return _max(np.abs(q - c), working, (-1, -2))
 
 
@@ -87,12 +117,33 @@ def tracking_error(q: np.ndarray, qd: np.ndarray, working=None) -> np.ndarray:
     return _max(np.abs(q - qd[..., None, :]), working, (-1, -2))
 
 
+_BLOCK = 1 << 16  # numbers of q per block of ticks in series (512 KiB)
+
+
 def series(arrays: dict, *, offsets=None, c=None, qd=None, desired_pose=None, working=None) -> dict:
     """All the metrics that apply to this record, as {name: (K+1,) array}; every input may
     carry extra leading axes (a batch: state (K+1, B, m, 3), offsets (B, m, 2), c (B, 1, n),
     qd (K+1, B, n), working (K+1, B, m)), and the series then have them too. ``working``
-    (K+1, m) bool (faults) restricts every metric to the robots working at each tick."""
+    (K+1, m) bool (faults) restricts every metric to the robots working at each tick.
+
+    A long record goes through in blocks of ticks (every metric is a function of each tick
+    alone): a block's temporaries stay in the cache, where a whole batch's would be fresh
+    memory (page faults) on each operation."""
     q = arrays["q"]
+    step = max(1, _BLOCK // max(q[0].size, 1))
+    if q.shape[0] > step:
+        blocks = [
+            series(
+                {k: arrays[k][i : i + step] for k in ("q", "state") if k in arrays},
+                offsets=offsets,
+                c=c,
+                qd=None if qd is None else qd[i : i + step],
+                desired_pose=None if desired_pose is None else desired_pose[i : i + step],
+                working=None if working is None else working[i : i + step],
+            )
+            for i in range(0, q.shape[0], step)
+        ]
+        return {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
     w = working
     out = {"disagreement": disagreement(q, w)}
     if offsets is not None:
