@@ -51,7 +51,10 @@ class Topology(Protocol):
 
 def _union_links(edge_sets) -> tuple[np.ndarray, np.ndarray]:
     pairs = np.unique(np.concatenate([np.column_stack([e.src, e.dst]) for e in edge_sets]), axis=0)
-    return pairs[:, 0], pairs[:, 1]
+    src, dst = pairs[:, 0].copy(), pairs[:, 1].copy()
+    src.setflags(write=False)  # kept by the topology and shared: read-only
+    dst.setflags(write=False)
+    return src, dst
 
 
 class FixedTopology:
@@ -60,10 +63,14 @@ class FixedTopology:
     def __init__(self, graph: Digraph):
         self.graphs = [graph]
         self.edge_sets = [EdgeSet.of(graph)]
+        self._links = None
 
     def links(self) -> tuple[np.ndarray, np.ndarray]:
-        """Every (sender, receiver) pair that can ever carry a message."""
-        return _union_links(self.edge_sets)
+        """Every (sender, receiver) pair that can ever carry a message (computed once: a
+        batch asks for each run's links to group the runs and to build their network)."""
+        if self._links is None:
+            self._links = _union_links(self.edge_sets)
+        return self._links
 
     def at(self, k: int, positions: np.ndarray | None) -> tuple[int, EdgeSet]:
         return 0, self.edge_sets[0]
@@ -81,9 +88,12 @@ class SwitchingTopology:
         self.graphs = list(graphs)
         self.edge_sets = [EdgeSet.of(g) for g in graphs]
         self.schedule = index_of_tick
+        self._links = None
 
     def links(self) -> tuple[np.ndarray, np.ndarray]:
-        return _union_links(self.edge_sets)
+        if self._links is None:
+            self._links = _union_links(self.edge_sets)
+        return self._links
 
     def at(self, k: int, positions: np.ndarray | None) -> tuple[int, EdgeSet]:
         i = self.schedule(k)
