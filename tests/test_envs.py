@@ -190,6 +190,39 @@ def test_masks_follow_the_switching_graph_and_masked_slots_are_empty():
     assert len(seen) == 2  # both graphs were active
 
 
+@pytest.mark.parametrize("rel", [FIG04, "paper/fig05_delay.yaml", "theorem6_virtual_delay.yaml"])
+def test_held_messages_are_the_inbox_on_the_papers_channel(rel):
+    """On one delay over a fixed graph the observation reads the messages every link holds
+    from one tick of the history (Simulation.held_messages): the inbox, link by link."""
+    env = CoopEnv(scenario(rel, duration=0.3))
+    env.reset(seed=0)
+    for a in pattern(env, 25):
+        obs, *_ = env.step(a)
+        msg, age = env.sim.held_messages()
+        box = env.sim.inbox
+        np.testing.assert_array_equal(msg[box["src"]], box["sender"])
+        np.testing.assert_array_equal(msg[box["dst"]], box["own"])
+        np.testing.assert_array_equal(box["age"], age)
+        inbox = env.core.observer.observe(
+            pose=env.core._measured,
+            chained=env.sim.chained,
+            time=env.sim.controller_time,
+            desired=None,
+            inbox=box,
+            age_offset=1,
+        )
+        np.testing.assert_array_equal(obs, inbox)
+
+
+@pytest.mark.parametrize(
+    "rel", ["lossy_network.yaml", "paper/fig08_switching.yaml", "faults_link_and_robot.yaml"]
+)
+def test_no_held_messages_where_links_hold_different_ticks(rel):
+    sim = Simulation(scenario(rel, duration=0.1))
+    sim.step()
+    assert sim.held_messages() is None
+
+
 def test_centralised_rows_are_the_parallel_agents_observations():
     scn = scenario("lossy_network.yaml", duration=1)
     env, penv = CoopEnv(scn), CoopParallelEnv(scn)
@@ -331,6 +364,42 @@ def test_collision_cost_is_the_footprints_overlap():
     want = 1.0 - d / (2 * foot.radius)
     assert info["costs"]["collision"] == pytest.approx(want, rel=1e-9)
     assert 0 < want < 1
+
+
+def test_collision_cost_as_robots_meet_and_part_is_the_pairwise_overlap():
+    """The cost skips the pairwise test while no robot can have closed the gap since the
+    last one: every step still equals the overlap of every pair, before, during and after
+    two robots drive through each other."""
+    from coopsim.physics.footprint import robot_footprint
+
+    scale = 0.025
+    foot = robot_footprint(robot_params(scenario(FIG04)))
+    centre, reach = foot.centre / scale, 2 * foot.radius / scale
+    data = scenario_dict(scenario(FIG04))
+    data["agents"] = {
+        "model": "unicycle",
+        "initial_poses": [[0.0, 0.0, 0.0], [40.0, 0.5, np.pi], [20.0, 30.0, 0.0]],
+        "formation": [[0.0, 0.0], [40.0, 0.5], [20.0, 30.0]],
+    }
+    data.update(name="meet", duration=8.0)
+    data["physics"] = {**data.get("physics", {}), "scale": scale}
+    data["checks"] = {"enforce": False}
+    env = CoopEnv(parse_scenario(data), reward={"collision": 1.0})
+    env.reset(seed=0)
+    drive = np.zeros((3, 2))
+    drive[:2, 0] = env.action_space.high[0, 0]  # head on, full speed
+    seen = []
+    done = False
+    while not done:
+        _, _, terminated, truncated, info = env.step(drive)
+        done = terminated or truncated
+        p = env.sim.state
+        xy = p[:, :2] + centre * np.column_stack([np.cos(p[:, 2]), np.sin(p[:, 2])])
+        d = np.linalg.norm(xy[:, None] - xy[None], axis=2)[np.triu_indices(3, 1)]
+        want = np.clip(1.0 - d / reach, 0.0, None).sum()
+        assert info["costs"]["collision"] == pytest.approx(want, rel=1e-12, abs=1e-15)
+        seen.append(want > 0)
+    assert not seen[0] and any(seen) and not seen[-1]  # apart, through each other, apart
 
 
 def test_safety_cost_measures_the_filters_intervention():

@@ -148,7 +148,7 @@ class EnvCore:
         if out is not None and not np.isfinite(truth).all():  # the last good state
             truth = sim.trajectory()["state"][-1]
         s = sim.controller_time
-        obs = self._observe(truth, sim.inbox, 1, s)
+        obs = self._observe(truth, None, 1, s)
         w = self.reward
         applied = sim.last_command if self.weights["safety"] > 0 else None
         costs = w.costs(state=truth, desired=self._desired, action=a, applied=applied)
@@ -203,10 +203,14 @@ class EnvCore:
 
     # -- what the agents see ------------------------------------------------------------
 
-    def _observe(self, truth: np.ndarray, inbox: dict, age_offset: int, s: float) -> np.ndarray:
+    def _observe(
+        self, truth: np.ndarray, inbox: dict | None, age_offset: int, s: float
+    ) -> np.ndarray:
         """The (m, dim) observation of ``truth`` (measured: with noise where the scenario
-        has it) and ``inbox`` at controller time s; keeps the measurement (``_measured``)
-        and the reference the costs compare with (``_desired``)."""
+        has it) and ``inbox`` (None: what the links hold now, ``Simulation.held_messages``
+        where it has them, else ``Simulation.inbox``) at controller time s; keeps the
+        measurement (``_measured``) and the reference the costs compare with
+        (``_desired``)."""
         measured = truth
         if self._noisy:
             measured = truth + self._obs_noise.normal(0.0, self._noise, size=truth.shape)
@@ -215,12 +219,24 @@ class EnvCore:
         if self.tracking:
             qd, pose_d = self._reference(s)
             self._desired = pose_d if self.robots else qd
+        pose = measured if self.robots else None
+        chained = self.sim.agents.to_chained(measured[None])[0]
+        held = None if inbox is not None else self.sim.held_messages()
+        if held is not None:
+            return self.observer.observe_held(
+                pose=pose,
+                chained=chained,
+                time=s,
+                desired=qd,
+                held=held[0],
+                age=held[1] + age_offset,
+            )
         return self.observer.observe(
-            pose=measured if self.robots else None,
-            chained=self.sim.agents.to_chained(measured[None])[0],
+            pose=pose,
+            chained=chained,
             time=s,
             desired=qd,
-            inbox=inbox,
+            inbox=self.sim.inbox if inbox is None else inbox,
             age_offset=age_offset,
         )
 

@@ -85,8 +85,12 @@ class Observer:
     inbox (``Simulation.inbox`` / ``initial_inbox``).
 
     Each row is gathered from one flat vector by an index built once: [pose | chained |
-    time | desired | the links' blocks | the offsets | 0] (padding slots read the 0), so a
-    step writes the parts and takes one gather.
+    time | desired | the links' blocks | the offsets | 0 | held messages | held age]
+    (padding slots read the 0), so a step writes the parts and takes one gather. Where
+    every link holds the messages of one tick (``Simulation.held_messages``: the paper's
+    channel over a fixed graph), :meth:`observe_held` writes those (n_nodes, c) messages
+    and their age once, and a second index reads each slot's sender and own message from
+    them (its weight and mask stay as the last :meth:`observe` wrote them: constant).
 
     src, dst   (L,) the network's links, node indices (virtual agent 0 first when present)
     m, offset  the agents are nodes offset .. offset + m - 1
@@ -134,6 +138,8 @@ class Observer:
             "links": n_links * k,
             "offset": 2 * m if robots else 0,
             "zero": 1,
+            "held": (offset + m) * n_message,
+            "held_age": 1,
         }
         at, part = 0, {}
         for name, size in sizes.items():
@@ -159,6 +165,15 @@ class Observer:
         block[table < 0] = zero
         index[:, f["slots"]] = block.reshape(m, -1)
         self._index = index
+        # the same rows with each slot's messages read from the held ones (observe_held)
+        c, held, age = n_message, part["held"].start, part["held_age"].start
+        link = np.maximum(table, 0)[:, :, None]
+        block[:, :, :c] = held + c * np.asarray(src)[link] + np.arange(c)
+        block[:, :, c : 2 * c] = held + c * np.asarray(dst)[link] + np.arange(c)
+        block[:, :, 2 * c + 1] = age
+        block[table < 0] = zero
+        self._index_held = index.copy()
+        self._index_held[:, f["slots"]] = block.reshape(m, -1)
 
     def observe(
         self,
@@ -173,13 +188,8 @@ class Observer:
         """(m, dim) rows. ``pose`` (m, 3) measured (robots), ``chained`` (m, n), ``desired``
         (n,) q^d(s) (tracking), ``inbox`` what the links hold, ``age_offset`` ticks to add
         to its ages (1 after a tick: it was filled at the previous one)."""
-        flat, part, c = self._flat, self._part, self.c
-        if pose is not None:
-            flat[part["pose"]] = pose.ravel()
-        flat[part["chained"]] = chained.ravel()
-        flat[part["time"]] = time
-        if desired is not None:
-            flat[part["desired"]] = desired
+        flat, c = self._flat, self.c
+        self._write_own(pose, chained, time, desired)
         links = self._links
         if links.size:
             w = inbox["weight"]
@@ -192,6 +202,35 @@ class Observer:
             if not self.fixed:  # a link outside the active graph carries nothing
                 links *= on[:, None]
         return flat[self._index]
+
+    def observe_held(
+        self,
+        *,
+        pose: np.ndarray | None,
+        chained: np.ndarray,
+        time: float,
+        desired: np.ndarray | None,
+        held: np.ndarray,
+        age: int,
+    ) -> np.ndarray:
+        """:meth:`observe` where every link holds messages of one tick: ``held`` (n_nodes, c)
+        those messages, ``age`` their age in ticks (``age_offset`` included). Only after an
+        :meth:`observe` of the same (fixed) graph, whose weights and masks it keeps."""
+        flat, part = self._flat, self._part
+        self._write_own(pose, chained, time, desired)
+        flat[part["held"]] = held.ravel()
+        flat[part["held_age"]] = age * self.dt
+        return flat[self._index_held]
+
+    def _write_own(self, pose, chained, time, desired) -> None:
+        """The agents' own parts of the flat vector: pose, chained state, clock, q^d."""
+        flat, part = self._flat, self._part
+        if pose is not None:
+            flat[part["pose"]] = pose.ravel()
+        flat[part["chained"]] = chained.ravel()
+        flat[part["time"]] = time
+        if desired is not None:
+            flat[part["desired"]] = desired
 
     def relative(self, rows: np.ndarray) -> np.ndarray:
         """(..., m, c) r_j = sum over j's slots of weight (own - message): the relative
