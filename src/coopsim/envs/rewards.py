@@ -113,6 +113,11 @@ class Reward:
             self._centre = foot.centre / scale  # scenario units along the heading
             self._reach = 2.0 * foot.radius / scale  # circles touch at this distance
             self._reach2 = self._reach * self._reach
+            # (x, y, theta) -> how far a footprint centre can have moved: |dx| + |dy| +
+            # |centre| |dtheta| (the centre sits on the heading axis)
+            self._reach_of_move = np.array([1.0, 1.0, abs(self._centre)])
+            self._seen: np.ndarray | None = None  # poses at the last pairwise test
+            self._clear = -np.inf  # the closest pair's clearance then (scenario units)
 
     def costs(self, *, state, desired, action, applied) -> dict[str, float]:
         """{term: cost rate} of the active rate terms, at the true ``state`` (poses (m, 3)
@@ -140,19 +145,33 @@ class Reward:
         return float(a @ a) / len(action)
 
     def _collision(self, state, desired, action, applied) -> float:
+        # No pair can overlap while no footprint centre has moved half the clearance the
+        # closest pair had at the last pairwise test: 0 without the pairs (the usual case).
+        if self._clear > 0.0:
+            moved = (np.abs(state - self._seen) @ self._reach_of_move).max()
+            if 2.0 * moved < self._clear:  # NaN fails: the pairwise test decides
+                return 0.0
         # every pair (twice) by broadcasting squared distances, cheaper than gathering the
-        # pairs; square roots only where circles overlap (usually nowhere)
+        # pairs; square roots only where circles overlap
         th = state[:, 2]
         x = state[:, 0] + self._centre * np.cos(th)
         y = state[:, 1] + self._centre * np.sin(th)
         dx, dy = x[:, None] - x, y[:, None] - y
         d2 = dx * dx
         d2 += dy * dy
+        np.fill_diagonal(d2, np.inf)
         near = d2 < self._reach2
-        if np.count_nonzero(near) == len(x):  # the diagonal alone
+        self._remember(state, float(d2.min()))
+        if not near.any():
             return 0.0
-        np.fill_diagonal(near, False)
         return 0.5 * float((1.0 - np.sqrt(d2[near]) / self._reach).sum())
+
+    def _remember(self, state: np.ndarray, d2_min: float) -> None:
+        """Keep the poses of a pairwise test and the closest pair's clearance then, less a
+        margin for the rounding of positions and distances (1e-9 of their size)."""
+        size = 1.0 + self._reach + float(np.abs(state[:, :2]).max(initial=0.0))
+        self._clear = math.sqrt(d2_min) - self._reach - 1e-9 * size
+        self._seen = state.copy()
 
     def _safety(self, state, desired, action, applied) -> float:
         d = (applied - action) * self._inv
