@@ -110,6 +110,8 @@ def test_an_action_outside_the_box_is_clipped_to_it():
     env.reset(seed=0)
     env.step(np.tile([1e3, -1e3], (5, 1)))
     np.testing.assert_array_equal(env.sim.last_command, env.action_space.low * [-1, 1])
+    env.step(np.tile([1e308, 1e308], (5, 1)))  # finite, though their sum is not
+    np.testing.assert_array_equal(env.sim.last_command, env.action_space.high)
 
 
 def test_layout_and_the_slots_senders_on_a_path():
@@ -221,6 +223,19 @@ def test_no_held_messages_where_links_hold_different_ticks(rel):
     sim = Simulation(scenario(rel, duration=0.1))
     sim.step()
     assert sim.held_messages() is None
+
+
+def test_the_observations_chained_transform_is_the_models_bit_for_bit():
+    from coopsim.envs.observations import chained_into
+    from coopsim.model.chained import poses_to_chained
+
+    rng = np.random.default_rng(4)
+    for scale in (1e-3, 1.0, 1e4):
+        pose = rng.normal(scale=scale, size=(7, 3))
+        offsets = rng.normal(scale=scale, size=(7, 2))
+        out = np.empty((7, 3))
+        chained_into(out, pose, offsets)
+        np.testing.assert_array_equal(out, poses_to_chained(pose, offsets))
 
 
 def test_centralised_rows_are_the_parallel_agents_observations():

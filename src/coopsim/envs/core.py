@@ -106,6 +106,7 @@ class EnvCore:
             formation=built.formation,
             dt=self.dt,
             fixed=isinstance(built.topology, FixedTopology),
+            offsets=built.offsets,
         )
         self.layout = self.observer.layout
         phys = scn.physics
@@ -219,8 +220,7 @@ class EnvCore:
         if self.tracking:
             qd, pose_d = self._reference(s)
             self._desired = pose_d if self.robots else qd
-        pose = measured if self.robots else None
-        chained = self.sim.agents.to_chained(measured[None])[0]
+        pose, chained = (measured, None) if self.robots else (None, measured)
         held = None if inbox is not None else self.sim.held_messages()
         if held is not None:
             return self.observer.observe_held(

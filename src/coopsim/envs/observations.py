@@ -30,6 +30,21 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def chained_into(out: np.ndarray, pose: np.ndarray, offsets: np.ndarray) -> None:
+    """Transform (58) of poses (m, 3) with offsets (m, 2), written into ``out`` (m, 3):
+    coopsim.model.chained.poses_to_chained operation for operation (the same bits),
+    without its checks and temporaries (once per step, for the observation)."""
+    th = pose[:, 2]
+    dx = pose[:, 0] - offsets[:, 0]
+    dy = pose[:, 1] - offsets[:, 1]
+    c, s = np.cos(th), np.sin(th)
+    np.negative(th, out=out[:, 0])
+    np.multiply(dx, c, out=out[:, 1])
+    out[:, 1] += dy * s
+    np.multiply(dy, c, out=out[:, 2])
+    out[:, 2] -= dx * s
+
+
 @dataclass(frozen=True)
 class Layout:
     """The columns of one agent's observation row: ``fields`` name -> slice, ``dim`` the
@@ -96,6 +111,8 @@ class Observer:
     m, offset  the agents are nodes offset .. offset + m - 1
     dt         s per control tick (ages are reported in seconds)
     fixed      the link weights never change (a fixed graph): masks are constant
+    offsets    (m, 2) the offsets of the chained transform (58)/(62) (robots): an
+               observation given no chained state computes it from the pose
     """
 
     def __init__(
@@ -112,6 +129,7 @@ class Observer:
         formation: np.ndarray | None,
         dt: float,
         fixed: bool = False,
+        offsets: np.ndarray | None = None,
     ):
         agent = np.asarray(dst) - offset
         n_links = agent.size
@@ -150,6 +168,8 @@ class Observer:
         if robots:
             flat[part["offset"]] = np.asarray(formation, dtype=float).ravel()
         self._links = flat[part["links"]].reshape(n_links, k)  # a view: written per step
+        self._chained = flat[part["chained"]].reshape(m, n)  # a view: written per step
+        self._offsets = None if offsets is None else np.asarray(offsets, dtype=float)
         zero = part["zero"].start
         rows = np.arange(m)[:, None]
         index = np.empty((m, lay.dim), dtype=np.int64)
@@ -179,15 +199,16 @@ class Observer:
         self,
         *,
         pose: np.ndarray | None,
-        chained: np.ndarray,
+        chained: np.ndarray | None,
         time: float,
         desired: np.ndarray | None,
         inbox: dict[str, np.ndarray],
         age_offset: int,
     ) -> np.ndarray:
-        """(m, dim) rows. ``pose`` (m, 3) measured (robots), ``chained`` (m, n), ``desired``
-        (n,) q^d(s) (tracking), ``inbox`` what the links hold, ``age_offset`` ticks to add
-        to its ages (1 after a tick: it was filled at the previous one)."""
+        """(m, dim) rows. ``pose`` (m, 3) measured (robots), ``chained`` (m, n) (None: the
+        transform of ``pose``, robots only), ``desired`` (n,) q^d(s) (tracking), ``inbox``
+        what the links hold, ``age_offset`` ticks to add to its ages (1 after a tick: it
+        was filled at the previous one)."""
         flat, c = self._flat, self.c
         self._write_own(pose, chained, time, desired)
         links = self._links
@@ -207,7 +228,7 @@ class Observer:
         self,
         *,
         pose: np.ndarray | None,
-        chained: np.ndarray,
+        chained: np.ndarray | None,
         time: float,
         desired: np.ndarray | None,
         held: np.ndarray,
@@ -227,7 +248,10 @@ class Observer:
         flat, part = self._flat, self._part
         if pose is not None:
             flat[part["pose"]] = pose.ravel()
-        flat[part["chained"]] = chained.ravel()
+        if chained is None:
+            chained_into(self._chained, pose, self._offsets)
+        else:
+            flat[part["chained"]] = chained.ravel()
         flat[part["time"]] = time
         if desired is not None:
             flat[part["desired"]] = desired
