@@ -226,16 +226,16 @@ def test_no_held_messages_where_links_hold_different_ticks(rel):
 
 
 def test_the_observations_chained_transform_is_the_models_bit_for_bit():
-    from coopsim.envs.observations import chained_into
+    from coopsim.envs.observations import Transform58
     from coopsim.model.chained import poses_to_chained
 
     rng = np.random.default_rng(4)
     for scale in (1e-3, 1.0, 1e4):
         pose = rng.normal(scale=scale, size=(7, 3))
         offsets = rng.normal(scale=scale, size=(7, 2))
-        out = np.empty((7, 3))
-        chained_into(out, pose, offsets)
-        np.testing.assert_array_equal(out, poses_to_chained(pose, offsets))
+        rows = np.empty((3, 7))
+        Transform58(offsets)(rows, pose[:, :2].T, pose[:, 2])
+        np.testing.assert_array_equal(rows.T, poses_to_chained(pose, offsets))
 
 
 def test_centralised_rows_are_the_parallel_agents_observations():

@@ -30,19 +30,33 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def chained_into(out: np.ndarray, pose: np.ndarray, offsets: np.ndarray) -> None:
-    """Transform (58) of poses (m, 3) with offsets (m, 2), written into ``out`` (m, 3):
-    coopsim.model.chained.poses_to_chained operation for operation (the same bits),
-    without its checks and temporaries (once per step, for the observation)."""
-    th = pose[:, 2]
-    dx = pose[:, 0] - offsets[:, 0]
-    dy = pose[:, 1] - offsets[:, 1]
-    c, s = np.cos(th), np.sin(th)
-    np.negative(th, out=out[:, 0])
-    np.multiply(dx, c, out=out[:, 1])
-    out[:, 1] += dy * s
-    np.multiply(dy, c, out=out[:, 2])
-    out[:, 2] -= dx * s
+class Transform58:
+    """Transform (58) of m poses into chained states, in rows: (x, y, theta) (3, m) ->
+    (q1, q2, q3) (3, m), written into given arrays through buffers made once.
+    coopsim.model.chained.poses_to_chained operation for operation (the same bits) in
+    eight ufuncs and no temporaries: it runs every step, for the observation.
+
+    offsets  (m, 2) those of (58) (or (62)'s centroid-relative ones)
+    """
+
+    def __init__(self, offsets: np.ndarray):
+        off = np.asarray(offsets, dtype=float)
+        m = len(off)
+        self._off = np.ascontiguousarray(off.T)  # (2, m)
+        self._d, self._t, self._u = np.empty((2, m)), np.empty((2, m)), np.empty((2, m))
+        self._c, self._s = np.empty(m), np.empty(m)
+
+    def __call__(self, q: np.ndarray, xy: np.ndarray, th: np.ndarray) -> None:
+        """q (3, m) <- (58) of positions ``xy`` (2, m) and headings ``th`` (m,)."""
+        d, t, u, c, s = self._d, self._t, self._u, self._c, self._s
+        np.subtract(xy, self._off, out=d)  # (X, Y)
+        np.cos(th, out=c)
+        np.sin(th, out=s)
+        np.multiply(d, c, out=t)  # (X cos, Y cos)
+        np.multiply(d, s, out=u)  # (X sin, Y sin)
+        np.negative(th, out=q[0])
+        np.add(t[0], u[1], out=q[1])  # X cos + Y sin
+        np.subtract(t[1], u[0], out=q[2])  # Y cos - X sin
 
 
 @dataclass(frozen=True)
@@ -168,16 +182,20 @@ class Observer:
         if robots:
             flat[part["offset"]] = np.asarray(formation, dtype=float).ravel()
         self._links = flat[part["links"]].reshape(n_links, k)  # a view: written per step
-        self._chained = flat[part["chained"]].reshape(m, n)  # a view: written per step
-        self._offsets = None if offsets is None else np.asarray(offsets, dtype=float)
+        # pose and chained parts by rows (a component of every agent, contiguous): the
+        # transform's ufuncs write them in place
+        self._pose = flat[part["pose"]].reshape(3 if robots else 0, m)
+        self._xy, self._th = self._pose[:2], self._pose[2:].reshape(-1)
+        self._chained = flat[part["chained"]].reshape(n, m)
+        self._to_chained = None if offsets is None else Transform58(offsets)
         zero = part["zero"].start
         rows = np.arange(m)[:, None]
         index = np.empty((m, lay.dim), dtype=np.int64)
         f = lay.fields
         if robots:
-            index[:, f["pose"]] = part["pose"].start + 3 * rows + np.arange(3)
+            index[:, f["pose"]] = part["pose"].start + rows + m * np.arange(3)
             index[:, f["offset"]] = part["offset"].start + 2 * rows + np.arange(2)
-        index[:, f["chained"]] = part["chained"].start + n * rows + np.arange(n)
+        index[:, f["chained"]] = part["chained"].start + rows + m * np.arange(n)
         index[:, f["time"]] = part["time"].start
         if tracking:
             index[:, f["desired"]] = part["desired"].start + np.arange(n)
@@ -247,11 +265,11 @@ class Observer:
         """The agents' own parts of the flat vector: pose, chained state, clock, q^d."""
         flat, part = self._flat, self._part
         if pose is not None:
-            flat[part["pose"]] = pose.ravel()
-        if chained is None:
-            chained_into(self._chained, pose, self._offsets)
-        else:
-            flat[part["chained"]] = chained.ravel()
+            self._pose[...] = pose.T
+            if chained is None:
+                self._to_chained(self._chained, self._xy, self._th)
+        if chained is not None:
+            self._chained[...] = chained.T
         flat[part["time"]] = time
         if desired is not None:
             flat[part["desired"]] = desired
