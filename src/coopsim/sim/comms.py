@@ -204,6 +204,8 @@ class Network:
         self._lap_agents = np.ascontiguousarray(lap[:, 0, self.offset :])  # fixed graph
         self._hears_agents = self._hears[:, 0, self.offset :]
         self._lap_delay = np.array([self.channels[b].delay for b in rows], dtype=np.int64)
+        self._lap_settled = int(self._lap_delay.max(initial=0))  # from this tick on, ages fixed
+        self._lap_age = None  # the ages on a fixed graph once every delay has passed
         self._lap_all = rows.size == self.B
         self._ga = np.arange(rows.size)
 
@@ -223,6 +225,7 @@ class Network:
     def _push(self, k: int, y: np.ndarray) -> None:
         if self.history is None:  # constant history before t = 0
             self.history = np.repeat(y[None], self.hlen, axis=0)  # (H, B, N, c)
+            self._history_rows = self.history.reshape(-1, *y.shape[1:])  # (H B, N, c) view
             self._held = (y[:, self._dst].copy(), y[:, self._src].copy())  # (B, L, c)
         self.history[k % self.hlen] = y
 
@@ -281,9 +284,16 @@ class Network:
         """r = L y(k - N) and the ages for the runs on the Laplacian path."""
         rows = self._lap_rows
         stamp = np.maximum(k - self._lap_delay, 0)  # (Ba,)
-        yd = self.history[stamp % self.hlen, rows]  # (Ba, N, c)
+        # history[stamp % H, rows] as one take over (H B) rows: numpy's two-array index
+        # gathers these (N, c) blocks several times slower
+        yd = np.take(self._history_rows, (stamp % self.hlen) * self.B + rows, axis=0)
         if self._laps.shape[1] == 1:  # a fixed graph
             lap, hears = self._lap_agents, self._hears_agents
+            if k >= self._lap_settled:  # every message is its delay old
+                if self._lap_age is None:
+                    self._lap_age = np.where(hears, self._lap_delay[:, None], 0)
+                    self._lap_age.setflags(write=False)
+                return lap @ yd, self._lap_age
         else:
             g = graph[rows]
             lap = self._laps[self._ga, g][:, self.offset :]  # (Ba, m, N)

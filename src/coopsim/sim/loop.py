@@ -177,6 +177,7 @@ class Loop:
         self._rate = None if rate is None else np.asarray(rate, dtype=float)
         per = self._rate if self._rate is not None else np.ones(self.B)
         self._steps = np.rint(self.duration / (self.dt * per)).astype(np.int64)
+        self._first_due = int(self._steps.min(initial=0))  # no run is due before this tick
         truth = plant.true_state()
         q_true = agents.to_chained(truth)
         self.m, self.n_msg = plant.m, controller.n_message
@@ -190,6 +191,7 @@ class Loop:
         self.k = 0
         self.s = np.zeros(self.B)
         self.ended = np.zeros(self.B, dtype=bool)
+        self._all_on = True  # no run has ended (the hot path skips its masks)
         self.status = np.array(["running"] * self.B, dtype=object)
         self.causes: dict[int, tuple[float, str, int | None]] = {}  # run -> (t, cause, robot)
         self.last = None  # (r, graph index, ages) delivered by the comms at the last tick
@@ -219,6 +221,8 @@ class Loop:
     def _due(self) -> np.ndarray:
         """(B,) bool: the runs whose clock has reached their duration."""
         if self._grid:
+            if self.k < self._first_due:
+                return self._none
             return self.k >= self._steps
         return self.s >= self.duration * (1 - 1e-12)
 
@@ -308,7 +312,7 @@ class Loop:
         rec.log_step(k, truth, q_true, s, u, cmd, lam, graph, age)
         if self.faults is not None:
             rec.working[k] = self.faults.working
-        if bad.any():  # ended at tick k
+        if bad is not self._none and bad.any():  # ended at tick k
             self._keep_last_good(bad, k, truth)
             self._end(bad, k, "diverged")
             active = active & ~bad
@@ -327,10 +331,14 @@ class Loop:
         if command is not None:  # a user command breaks the constant-rate grid
             self._grid = False
         if self._grid:
-            self.s = np.where(active, self.k * (self._rate * self.dt), s)
+            s_new = self.k * (self._rate * self.dt)
         else:
-            self.s = np.where(active, s + lam * self.dt, s)
-        finishing = active & self._due()
+            s_new = s + lam * self.dt
+        self.s = s_new if self._all_on else np.where(active, s_new, s)
+        due = self._due()
+        if due is self._none:
+            return
+        finishing = active & due
         if finishing.any():
             self._finish(finishing)
 
@@ -361,6 +369,7 @@ class Loop:
 
     def _end(self, runs: np.ndarray, k: int, status: str) -> None:
         self.ended |= runs
+        self._all_on = self._all_on and not runs.any()
         self.record.end[runs] = k
         self.status[runs] = status
 
@@ -414,6 +423,7 @@ class Loop:
             self.causes[int(b)] = (rec.end[b] * self.dt, cause, None)
         self.status[~self.ended] = "interrupted"
         self.ended[:] = True
+        self._all_on = False
 
     def outcomes(self) -> list[Outcome]:
         """The runs' outcomes as they stand (a run still going reads as running)."""

@@ -50,8 +50,11 @@ class Topology(Protocol):
 
 
 def _union_links(edge_sets) -> tuple[np.ndarray, np.ndarray]:
-    pairs = np.unique(np.concatenate([np.column_stack([e.src, e.dst]) for e in edge_sets]), axis=0)
-    src, dst = pairs[:, 0].copy(), pairs[:, 1].copy()
+    """The (sender, receiver) pairs of any of the edge sets, sorted by sender, then receiver."""
+    src = np.concatenate([np.asarray(e.src, dtype=np.int64) for e in edge_sets])
+    dst = np.concatenate([np.asarray(e.dst, dtype=np.int64) for e in edge_sets])
+    n = int(max(src.max(initial=-1), dst.max(initial=-1))) + 1
+    src, dst = np.divmod(np.unique(src * n + dst), max(n, 1))  # one key per pair
     src.setflags(write=False)  # kept by the topology and shared: read-only
     dst.setflags(write=False)
     return src, dst
