@@ -127,9 +127,10 @@ def time_python_loop(world, dt: float, h: float, nctl: int) -> tuple[float, floa
 
 
 def formation_scenario(m: int, seconds: float) -> dict:
-    """m robots on a grid 1.2 m apart (48 units at scale 0.025), asked into a formation
-    on a grid 0.6 m apart: the law moves every robot and neighbours come within a few
-    safety distances, so the filter checks real pairs."""
+    """m robots on a grid 1.2 m apart (48 units at physics.scale 0.025, set here: the
+    default 0.1 would spread them 4.8 m apart), asked into a formation on a grid 0.6 m
+    apart: the law moves every robot and neighbours come within a few safety distances,
+    so the filter checks real pairs."""
     n = math.ceil(math.sqrt(m))
     k = np.arange(m)
     start = np.c_[(k % n) * 48.0, (k // n) * 48.0, 0.3 * np.sin(k)]
@@ -141,6 +142,7 @@ def formation_scenario(m: int, seconds: float) -> dict:
         "agents": {"initial_poses": start.tolist(), "formation": goal.tolist()},
         "graph": {"family": "cycle"},
         "controller": {"gamma": 0.05, "beta": 1.0, "eigenvalues": [-0.5]},
+        "physics": {"scale": 0.025},
         "checks": {"enforce": False},
         "output": {"plots": False},
     }

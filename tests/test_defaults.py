@@ -1,11 +1,13 @@
 """The dynamic defaults carry the paper's scenarios (issue: real robots): with the time
-governor and the safety filter on (the dynamic defaults) and the default scale 0.1 m per
-unit, every robot scenario runs on MuJoCo robots without a tip, a MuJoCo warning, two
+governor and the safety filter on (the dynamic defaults) and each scenario's scale (the
+default 0.1 m per unit; 0.4 for the Problem 1 runs of Figs. 4 and 5, whose comments say
+why), every robot scenario runs on MuJoCo robots without a tip, a MuJoCo warning, two
 robots closer than the filter's D, or a wheel at its speed limit on more than 1% of the
-ticks; Fig. 10 in full comes into formation next to the kinematic run.
+ticks; Fig. 10 in full comes into formation next to the kinematic run, and Fig. 5 in full
+(the sigma-process with delay, which ran away behind the filter at 0.1 m/unit) completes
+near it.
 
-The full-length runs behind the README's table are in experiments/real_robots.py; one
-case does not pass there (Fig. 5 in full: docs/PHYSICS.md, "what is left").
+The full-length runs behind the README's table are in experiments/real_robots.py.
 """
 
 from __future__ import annotations
@@ -69,3 +71,21 @@ def test_fig10_in_full_at_the_defaults_comes_into_formation(tmp_path):
     assert dyn["metrics"]["centroid_error"]["final"] < 0.05  # kinematic 0.0145
     assert dyn["clock"]["slow_down"] < 4.0
     assert dyn["safety"]["changed_fraction"] > 0.0  # the filter did act: the paths cross
+
+
+@pytest.mark.slow
+def test_fig05_in_full_at_the_defaults_completes_near_the_kinematic_run(tmp_path):
+    """Theorem 5 (delay 0.1 s) for its 80 s of controller time on the robots. Measured:
+    kinematic (the paper's law, no filter) 1.35 formation error at the end, dynamic 2.61
+    with a 6.4x slow-down, the closest two safety points 25 mm beyond D. Neither run has
+    converged at 80 s (Omega = -0.025: a 40 s time constant), so the bound is a ratio: the
+    dynamic run within 3x of the kinematic one (at 0.1 m/unit it ran away: 'the law's
+    command beyond 1e+06')."""
+    run_compare(scenario("paper/fig05_delay.yaml"), tmp_path)
+    kin = json.loads((tmp_path / "kinematic" / "summary.json").read_text())
+    dyn = json.loads((tmp_path / "dynamic" / "summary.json").read_text())
+    assert kin["status"] == "completed"
+    _assert_physically_fine(dyn)
+    assert dyn["clock"]["controller_time_s"] == pytest.approx(80.0)
+    k, d = (s["metrics"]["formation_error"]["final"] for s in (kin, dyn))
+    assert d < 3.0 * k, (d, k)

@@ -97,12 +97,14 @@ def test_bad_arrays_are_config_errors():
         feasibility(_two_robots(), _arrays([[[np.nan, 0.0], [0.0, 0.0]]]), ROBOT)
 
 
-def test_fig04_asks_4_9_m_per_s_at_t0():
-    """README: at the default scale 0.1 Fig. 4 asks ~4.9 m/s at t = 0 of wheels limited to
-    0.22 m/s (1.22 m/s at 0.025: v1 scales with physics.scale)."""
+def test_fig04_asks_19_5_m_per_s_at_t0():
+    """docs/PHYSICS.md: at its scale 0.4 Fig. 4 asks ~19.5 m/s at t = 0 of wheels limited to
+    0.22 m/s (4.88 m/s at 0.1: v1 scales with physics.scale)."""
     f = kinematic_feasibility(build(scenario("paper/fig04_fixed_graph.yaml", duration=20.0)))
     assert f["status"] == "completed"
-    assert f["peak_v1"]["t"] == 0.0 and f["peak_v1"]["m_per_s"] == pytest.approx(4.88, abs=0.05)
+    assert f["peak_v1"]["t"] == 0.0 and f["peak_v1"]["m_per_s"] == pytest.approx(19.51, abs=0.05)
+    at_01 = build(scenario("paper/fig04_fixed_graph.yaml", duration=1.0, physics__scale=0.1))
+    assert kinematic_feasibility(at_01)["peak_v1"]["m_per_s"] == pytest.approx(4.88, abs=0.05)
     assert not f["fits"] and f["time_scale_needed"] > 20
     text = format_feasibility(f)
     assert "[FAIL] wheel rates within 0.9 of the limit" in text and "time_scale >= " in text
@@ -116,8 +118,8 @@ def test_chained_agents_have_no_wheels():
 def test_check_prints_and_returns_feasibility(capsys):
     assert main(["check", FIG04, "--json", "--duration", "5"]) == 0
     rep = json.loads(capsys.readouterr().out)
-    assert rep["feasibility"]["peak_v1"]["m_per_s"] == pytest.approx(4.88, abs=0.05)
+    assert rep["feasibility"]["peak_v1"]["m_per_s"] == pytest.approx(19.51, abs=0.05)
     assert rep["theorem"] == "Theorem 1"
     assert main(["check", FIG04, "--duration", "5"]) == 0
     out = capsys.readouterr().out
-    assert "feasibility at physics.scale = 0.1 m/unit" in out and "peak wheel rate" in out
+    assert "feasibility at physics.scale = 0.4 m/unit" in out and "peak wheel rate" in out

@@ -23,3 +23,14 @@ controller:
   mu: [-0.325]
 comms:
   delay: 0.1
+physics:
+  # Scale 0.4 m per unit (the default is 0.1): the paper's agents are points, and a
+  # Problem 1 law brings its robots together on parallel lanes, one lane per formation
+  # offset, along the common heading q1 converges to; robots on neighbouring lanes pass each
+  # other while x2 reaches consensus. For the heading these runs converge to, two lanes are
+  # about 1 unit apart, so at 0.1 m/unit the safety filter (D = 0.226 m = 2.3 units) has
+  # to push one robot off its lane at t ~ 30 s, when the sigma-process gain e^{gamma t} is
+  # ~8000 and u1 = eta can no longer steer it back: the law runs away. From 0.35 m/unit on
+  # (D < 0.65 units) the lanes clear the robots; 0.35-0.8 all complete behind the filter,
+  # 0.4 in every mode (README, "Physics").
+  scale: 0.4
