@@ -151,10 +151,15 @@ class EnvCore:
         s = sim.controller_time
         obs = self._observe(truth, None, 1, s)
         w = self.reward
-        applied = sim.last_command if self.weights["safety"] > 0 else None
-        costs = w.costs(state=truth, desired=self._desired, action=a, applied=applied)
         diverged = out is not None and out.status == "diverged"
-        reward = w.total(costs, diverged=diverged, s=s)
+        costs, reward = w.step(
+            state=truth,
+            desired=self._desired,
+            action=a,
+            applied=sim.last_command if w.needs_applied else None,
+            diverged=diverged,
+            s=s,
+        )
         info = {"costs": costs, "time": sim.time, "controller_time": s}
         terminated = truncated = False
         if out is not None:

@@ -101,6 +101,8 @@ class Reward:
         self.robots = scn.agents.model == "unicycle"
         rates = [t for t in TERMS if t != "termination" and self.weights[t] > 0]
         self._terms = [(t, getattr(self, f"_{t}")) for t in rates]
+        self._weighted = [(t, self.weights[t], cost) for t, cost in self._terms]
+        self.needs_applied = self.weights["safety"] > 0  # the safety term reads it
         self._inv = np.where(np.isfinite(a_max), 1.0 / a_max, 1.0)
         if self.robots:
             f = np.asarray(built.formation, dtype=float)
@@ -115,7 +117,9 @@ class Reward:
             self._reach2 = self._reach * self._reach
             # (x, y, theta) -> how far a footprint centre can have moved: |dx| + |dy| +
             # |centre| |dtheta| (the centre sits on the heading axis)
-            self._reach_of_move = np.array([1.0, 1.0, abs(self._centre)])
+            # a pose change of at most e per component moves the centre at most
+            # |dx| + |dy| + |centre| |dtheta| <= (2 + |centre|) e (on the heading axis)
+            self._reach_of_move = 2.0 + abs(self._centre)
             self._seen: np.ndarray | None = None  # poses at the last pairwise test
             self._clear = -np.inf  # the closest pair's clearance then (scenario units)
 
@@ -148,7 +152,7 @@ class Reward:
         # No pair can overlap while no footprint centre has moved half the clearance the
         # closest pair had at the last pairwise test: 0 without the pairs (the usual case).
         if self._clear > 0.0:
-            moved = (np.abs(state - self._seen) @ self._reach_of_move).max()
+            moved = self._reach_of_move * np.abs(state - self._seen).max()
             if 2.0 * moved < self._clear:  # NaN fails: the pairwise test decides
                 return 0.0
         # every pair (twice) by broadcasting squared distances, cheaper than gathering the
@@ -175,7 +179,19 @@ class Reward:
 
     def _safety(self, state, desired, action, applied) -> float:
         d = (applied - action) * self._inv
-        return float(np.hypot(d[:, 0], d[:, 1]).mean())
+        h = np.hypot(d[:, 0], d[:, 1])
+        return float(np.add.reduce(h) / len(h))  # h.mean(), without its Python layers
+
+    def step(self, *, state, desired, action, applied, diverged: bool, s: float):
+        """(costs, reward): :meth:`costs` and :meth:`total` in one pass over the terms."""
+        costs, rate = {}, 0
+        for t, weight, cost in self._weighted:
+            c = costs[t] = cost(state, desired, action, applied)
+            rate += weight * c
+        reward = -self.dt * rate
+        if diverged:
+            reward -= self.weights["termination"] * max(self.duration - s, 0.0)
+        return costs, float(reward)
 
     def total(self, costs: dict[str, float], *, diverged: bool, s: float) -> float:
         """The step's reward from its ``costs``; ``diverged`` adds the termination term
