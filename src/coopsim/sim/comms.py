@@ -283,17 +283,20 @@ class Network:
     def _through_laplacian(self, k: int, graph: np.ndarray):
         """r = L y(k - N) and the ages for the runs on the Laplacian path."""
         rows = self._lap_rows
+        if k >= self._lap_settled and self._laps.shape[1] == 1:  # every message its delay old
+            if self._lap_age is None:  # a fixed graph: the ages and the slots repeat
+                self._lap_age = np.where(self._hears_agents, self._lap_delay[:, None], 0)
+                self._lap_age.setflags(write=False)
+                slots = (np.arange(self.hlen)[:, None] - self._lap_delay) % self.hlen
+                self._lap_slots = slots * self.B + rows  # (H, Ba): tick k reads row k % H
+            yd = np.take(self._history_rows, self._lap_slots[k % self.hlen], axis=0)
+            return self._lap_agents @ yd, self._lap_age
         stamp = np.maximum(k - self._lap_delay, 0)  # (Ba,)
         # history[stamp % H, rows] as one take over (H B) rows: numpy's two-array index
         # gathers these (N, c) blocks several times slower
         yd = np.take(self._history_rows, (stamp % self.hlen) * self.B + rows, axis=0)
         if self._laps.shape[1] == 1:  # a fixed graph
             lap, hears = self._lap_agents, self._hears_agents
-            if k >= self._lap_settled:  # every message is its delay old
-                if self._lap_age is None:
-                    self._lap_age = np.where(hears, self._lap_delay[:, None], 0)
-                    self._lap_age.setflags(write=False)
-                return lap @ yd, self._lap_age
         else:
             g = graph[rows]
             lap = self._laps[self._ga, g][:, self.offset :]  # (Ba, m, N)
