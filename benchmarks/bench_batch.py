@@ -110,7 +110,7 @@ def main() -> None:
         f"machine: {os.cpu_count()} cores, python {sys.version.split()[0]}, numpy {np.__version__}"
     )
     print(f"one-by-one (run_scenario): {one:8.1f} runs/s")
-    head = ("B", "batched runs/s", "x one-by-one", "reference runs/s", "batched/ref")
+    head = ("B", "batched runs/s", "x one-by-one", "reference runs/s", "ref/batched")
     print(" ".join(f"{h:>{w}}" for h, w in zip(head, (6, 15, 13, 17, 12), strict=True)))
     for B in sizes:
         scns, delays = scenarios(B)
