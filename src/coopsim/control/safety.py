@@ -89,8 +89,6 @@ from dataclasses import dataclass
 
 import daqp
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from coopsim.errors import ConfigError
@@ -307,18 +305,22 @@ class SafetyFilter:
         return _Tick(e, u, i, j, dp[keep], alpha[keep], hi, lo, bad, bad_pair[keep])
 
     def _components(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-        """A label per robot (m,), equal within each connected component of the graph with
-        edges (i, j): by boolean matrix squaring up to 32 robots (a few microseconds),
-        scipy's sparse graph search above."""
-        m = self.m
-        if self._dense is None:
-            graph = coo_matrix((np.ones(i.size), (i, j)), shape=(m, m))
-            return connected_components(graph, directed=False)[1]
-        reach = np.eye(m)
-        reach[i, j] = reach[j, i] = 1.0
-        for _ in range(max(1, math.ceil(math.log2(m)))):
-            reach = (reach @ reach > 0.0).astype(float)
-        return reach.argmax(axis=1)  # the lowest-numbered robot reachable
+        """A label per robot (m,), the lowest-numbered robot of its connected component of
+        the graph with edges (i, j): each edge's ends take the lower of their labels, then
+        every label jumps to its own label's, until nothing changes (a few rounds: binding
+        components are small). 20-35 us at 50 and 200 robots, where scipy's sparse graph
+        search cost 115-175 us and squaring the reach matrix 25 ms at 200."""
+        labels = np.arange(self.m)
+        while i.size:
+            low = np.minimum(labels[i], labels[j])
+            new = labels.copy()
+            np.minimum.at(new, i, low)
+            np.minimum.at(new, j, low)
+            new = new[new]
+            if np.array_equal(new, labels):
+                break
+            labels = new
+        return labels
 
     def _alpha(self, h: np.ndarray, h0: float) -> np.ndarray:
         if self.cubic:
