@@ -238,6 +238,26 @@ def test_the_observations_chained_transform_is_the_models_bit_for_bit():
         np.testing.assert_array_equal(rows.T, poses_to_chained(pose, offsets))
 
 
+def test_a_link_down_by_a_fault_leaves_an_empty_masked_slot():
+    """On a fixed graph a fault changes the weights too: robot 5 leaves the network at
+    15 s (faults_link_and_robot.yaml), and its slots, and its neighbours' slots for it,
+    read mask 0 and nothing else."""
+    env = CoopEnv(scenario("faults_link_and_robot.yaml", duration=15.5))
+    env.reset(seed=0)
+    lay, senders = env.layout, env.core.observer.senders
+    down = 0
+    done = False
+    while not done:
+        obs, _, terminated, truncated, _ = env.step(np.zeros((5, 2)))
+        done = terminated or truncated
+        for i in range(lay.slots):
+            part = lay.slot(i)
+            off = (obs[:, part["mask"]][:, 0] == 0) & (senders[:, i] >= 0)
+            assert not obs[off][:, lay_slice(part)].any()
+            down += off.sum()
+    assert down > 0
+
+
 def test_centralised_rows_are_the_parallel_agents_observations():
     scn = scenario("lossy_network.yaml", duration=1)
     env, penv = CoopEnv(scn), CoopParallelEnv(scn)

@@ -105,7 +105,7 @@ class EnvCore:
             tracking=self.tracking,
             formation=built.formation,
             dt=self.dt,
-            fixed=isinstance(built.topology, FixedTopology),
+            fixed=isinstance(built.topology, FixedTopology) and built.faults is None,
             offsets=built.offsets,
         )
         self.layout = self.observer.layout

@@ -124,7 +124,8 @@ class Observer:
     src, dst   (L,) the network's links, node indices (virtual agent 0 first when present)
     m, offset  the agents are nodes offset .. offset + m - 1
     dt         s per control tick (ages are reported in seconds)
-    fixed      the link weights never change (a fixed graph): masks are constant
+    fixed      the link weights never change (a fixed graph without faults: a robot that
+               leaves or a link that is down zeroes weights): masks are constant
     offsets    (m, 2) the offsets of the chained transform (58)/(62) (robots): an
                observation given no chained state computes it from the pose
     """
