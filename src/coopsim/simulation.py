@@ -237,8 +237,9 @@ class Simulation:
         loss, no faults) a link holds after tick k the messages broadcast at tick
         max(k - N, 0) (coopsim.sim.comms.Network), so link l's ``sender`` and ``own`` are
         rows ``src[l]`` and ``dst[l]`` of those messages. (messages (n_nodes, n_message), a
-        read-only view valid until the next tick; their age in ticks), or None on any other
-        channel and before the first tick (read ``inbox`` there)."""
+        view of the comms history: read it, do not write it, before the next tick; their
+        age in ticks), or None on any other channel and before the first tick (read
+        ``inbox`` there)."""
         loop, delay = self._loop, self._one_delay
         if delay is None or loop.last is None:
             return None
