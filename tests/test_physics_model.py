@@ -173,7 +173,7 @@ def test_robots_on_the_same_spot_are_one_clear_error():
     [
         ("[[0, 0, 0], [5, 25, 0.3], [0, 0, 1], [15, 20, -0.5], [25, -10, 0]]",
          "agents.initial_poses[0] and [2]: robots 1 and 3 start on the same point"),
-        ("[[0, 0, 0], [1, 0, 0], [5, 25, 0.3], [15, 20, -0.5], [25, -10, 0]]",
+        ("[[0, 0, 0], [0.2, 0, 0], [5, 25, 0.3], [15, 20, -0.5], [25, -10, 0]]",
          "agents.initial_poses[0] and [1]: robots 1 and 2 overlap"),
     ],
 )  # fmt: skip
