@@ -184,6 +184,30 @@ def test_many_robots_use_the_tree_path_with_the_same_result(monkeypatch):
     assert tree.stats()["qp_solves"] > 0
 
 
+def test_the_verlet_list_holds_every_pair_within_the_neighbourhood():
+    """The tree path keeps its candidate pairs until a point has moved a quarter radius:
+    over a random walk with steps of up to a fifth of the radius (rebuilds and reuses both
+    happen), every pair within the neighbourhood is a candidate, sorted and unique."""
+    rng = np.random.default_rng(7)
+    m = 60
+    filt = make(m)
+    assert filt._dense is None
+    nb = filt.neighbourhood
+    p = rng.uniform(0.0, 6.0 * nb, m) + 1j * rng.uniform(0.0, 6.0 * nb, m)
+    builds = 0
+    for _ in range(200):
+        before = filt._verlet
+        i, j = filt._pairs(p)
+        builds += filt._verlet is not before
+        d = np.abs(p[:, None] - p[None, :])
+        want = {(a, b) for a, b in zip(*np.nonzero(np.triu(d <= nb, 1)), strict=True)}
+        have = list(zip(i.tolist(), j.tolist(), strict=True))
+        assert want <= set(have) and have == sorted(set(have))
+        step = rng.uniform(0.0, 0.2 * nb, m)
+        p = p + step * np.exp(1j * rng.uniform(-np.pi, np.pi, m))
+    assert 10 < builds < 200
+
+
 # --- the QP itself -----------------------------------------------------------------------
 
 

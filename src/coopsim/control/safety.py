@@ -27,7 +27,9 @@ In the style of the Robotarium's unicycle barrier certificates (Wang, Ames, Eger
   return (v1, v2) = (Re, Im / l) of e^{-i th} u.
 
 Per tick, :meth:`SafetyFilter.filter` finds the pairs within the neighbourhood radius
-(all pairs, vectorised, up to 32 robots; ``scipy.spatial.cKDTree.query_pairs`` above),
+(all pairs, vectorised, up to 32 robots; above, a Verlet list of the pairs within 1.5
+radii from ``scipy.spatial.cKDTree.query_pairs``, found again once a point has moved a
+quarter radius),
 evaluates every constraint at the law's command with numpy and, when all hold, returns
 the command unchanged, bit for bit (the fast path: no QP). Otherwise:
 
@@ -204,6 +206,7 @@ class SafetyFilter:
             self._dense = np.triu_indices(self.m, 1)
         else:
             self._dense = None
+        self._verlet = None  # the k-d tree path's candidate pairs and where they were found
         if self.arena is not None:
             half = 0.5 * self.distance
             a = self.arena
@@ -267,11 +270,7 @@ class SafetyFilter:
         p.real += poses[:, 0]
         p.imag += poses[:, 1]
         u = e * (cmd @ self._w_of_cmd)
-        if self._dense is not None:
-            i, j = self._dense
-        else:
-            xy = p.view(float).reshape(self.m, 2)
-            i, j = cKDTree(xy).query_pairs(self.neighbourhood, output_type="ndarray").T
+        i, j = self._pairs(p) if self._dense is None else self._dense
         dp = p[i] - p[j]
         d2 = dp.real * dp.real + dp.imag * dp.imag
         if d2.size:
@@ -280,8 +279,8 @@ class SafetyFilter:
         # dh/dt + alpha(h) at the law's command, >= 0 where the pair constraint holds
         slack = 2.0 * (dp.conj() * (u[i] - u[j])).real + self._alpha(h, self.distance**2)
         bad_pair = slack < 0.0
-        if self._dense is not None:
-            bad_pair &= d2 <= self.neighbourhood**2
+        near = d2 <= self.neighbourhood**2  # the candidates reach a little farther
+        bad_pair &= near
         bad = np.abs(cmd @ self._wheels).max(axis=1) > self._wheel_check
         if self.arena is not None:
             pw = p.view(float).reshape(self.m, 2)
@@ -298,11 +297,26 @@ class SafetyFilter:
         # alpha(h) exceeds that (with 1 % to spare) the row holds whatever the robots do.
         # (A law beyond its wheel limits may violate such a row: its robot is flagged.)
         alpha = self._alpha(h, self.distance**2)
-        keep = alpha < (4.04 * self._u_max) * np.sqrt(d2)
-        if self._dense is not None:
-            keep &= d2 <= self.neighbourhood**2
+        keep = (alpha < (4.04 * self._u_max) * np.sqrt(d2)) & near
         i, j = i[keep], j[keep]
         return _Tick(e, u, i, j, dp[keep], alpha[keep], hi, lo, bad, bad_pair[keep])
+
+    def _pairs(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Candidate pairs (i < j, sorted) for more than DENSE_PAIRS_UP_TO robots at safety
+        points p (m,) complex: a Verlet list, the pairs within 1.5 neighbourhoods found by a
+        k-d tree and kept until a point has moved a quarter neighbourhood since, so that
+        every pair now within the neighbourhood is among them (the k-d tree each tick cost
+        more than the pair arithmetic at 50 robots)."""
+        xy = p.view(float).reshape(self.m, 2)
+        skin = 0.5 * self.neighbourhood
+        if self._verlet is not None:
+            moved = xy - self._verlet[2]
+            if (moved * moved).sum(axis=1).max() <= (0.5 * skin) ** 2:
+                return self._verlet[0], self._verlet[1]
+        found = cKDTree(xy).query_pairs(self.neighbourhood + skin, output_type="ndarray")
+        i, j = found[np.lexsort((found[:, 1], found[:, 0]))].T
+        self._verlet = (i, j, xy.copy())
+        return i, j
 
     def _components(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """A label per robot (m,), the lowest-numbered robot of its connected component of

@@ -104,6 +104,7 @@ class Governor(Clock):
             ]
         )
         self._step = acc * dt  # inf: no bound
+        self._accel_on = bool(np.isfinite(self._step).any())
         self._floor = np.broadcast_to(np.asarray(min_lambda, dtype=float), (self.B,)).copy()
         self._prev: np.ndarray | None = None  # the wheel targets applied last tick
         self._accel_limited = np.zeros(self.B, dtype=np.int64)
@@ -117,10 +118,11 @@ class Governor(Clock):
         peak = np.abs(w).max(axis=(1, 2))
         with np.errstate(divide="ignore", invalid="ignore"):
             lam = np.where(peak * self._rate <= self._cap, self._rate, self._cap / peak)
-        if self._prev is not None and np.isfinite(self._step).any():
+        if self._accel_on and self._prev is not None:
             lam = self._accel(w, lam)
         lam = np.maximum(lam, self._floor)
-        self._prev = lam[:, None, None] * w
+        if self._accel_on:  # the targets applied, for the next tick's bound
+            self._prev = lam[:, None, None] * w
         return self._count(lam, active)
 
     def _accel(self, w: np.ndarray, lam: np.ndarray) -> np.ndarray:
