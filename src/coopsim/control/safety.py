@@ -439,7 +439,11 @@ class SafetyFilter:
         act = np.flatnonzero(hit[labels] & free)
         if act.size == 0:
             return
-        comps, inverse, counts = np.unique(labels[act], return_inverse=True, return_counts=True)
+        lab = labels[act]  # np.unique(lab, return_inverse, return_counts) by counting:
+        per_label = np.bincount(lab, minlength=self.m)  # labels are robots, 0..m-1
+        comps = np.flatnonzero(per_label)
+        counts = per_label[comps]
+        inverse = (np.cumsum(per_label > 0) - 1)[lab]
         batch_of_comp = (np.cumsum(counts) - 1) // QP_BATCH_ROBOTS
         batch = np.full(self.m, -1)
         batch[act] = batch_of_comp[inverse]
