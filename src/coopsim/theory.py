@@ -33,10 +33,14 @@ measurement noise, which is far larger than rounding.
 
 from __future__ import annotations
 
+from functools import cached_property, lru_cache
+from typing import NamedTuple
+
 import numpy as np
 
 from coopsim.build import Built
 from coopsim.errors import AssumptionError, ConfigError
+from coopsim.model.graphs import Digraph
 from coopsim.model.margins import consensus_eigenvalues, delay_margin
 from coopsim.model.theory_math import (
     omega_matrix,
@@ -74,6 +78,98 @@ def _item(name: str, holds: bool | None, detail: str) -> dict:
 
 def _agents_only(g):
     return g.without_virtual() if g.has_virtual else g
+
+
+class _Facts:
+    """What the report asks of one graph, each asked once: a sweep's runs share their
+    graph, and every answer is a function of the graph's weight matrix (Digraph hashes
+    and compares by it), so :func:`_facts` keeps one of these per distinct graph. The
+    answers are immutable (floats, bools, strings, tuples, read-only arrays)."""
+
+    def __init__(self, g: Digraph):
+        self.g = g
+
+    @cached_property
+    def eigenvalue_pairs(self) -> tuple[tuple[float, float], ...]:
+        return tuple((float(z.real), float(z.imag)) for z in self.g.eigenvalues())
+
+    @cached_property
+    def lambda2(self) -> float:
+        return self.g.lambda2()
+
+    @cached_property
+    def lambda_max(self) -> float:
+        return self.g.lambda_max()
+
+    @cached_property
+    def spanning_tree(self) -> bool:
+        return self.g.has_spanning_tree()
+
+    @cached_property
+    def distinct_real(self) -> bool:
+        return self.g.eigenvalues_distinct_real()
+
+    @cached_property
+    def eigenvalues_text(self) -> str:
+        return str(np.round(self.g.eigenvalues(), 6).tolist())
+
+    @cached_property
+    def not_distinct_real(self) -> str:
+        """Why Assumption 4 fails, for a graph whose eigenvalues are not distinct and real."""
+        lam = self.g.eigenvalues()
+        scale = 1e-9 * max(1.0, float(np.abs(lam).max()))
+        if np.any(np.abs(lam.imag) > scale):
+            pairs = sorted(
+                {(round(z.real, 4), round(abs(z.imag), 4)) for z in lam if z.imag > scale}
+            )
+            return "complex eigenvalues " + ", ".join(f"{a:g}+-{b:g}i" for a, b in pairs)
+        return "repeated eigenvalues"
+
+    @cached_property
+    def left_eigenvector(self) -> np.ndarray:
+        return self.g.left_eigenvector()
+
+    @cached_property
+    def consensus_eigenvalues(self) -> np.ndarray:
+        """L's nonzero eigenvalues (read-only); ConfigError (not kept) without a spanning
+        tree."""
+        lam = consensus_eigenvalues(self.g.laplacian())
+        lam.setflags(write=False)
+        return lam
+
+    @cached_property
+    def agents(self) -> _Facts:
+        """The facts of the graph among the agents (without the virtual agent)."""
+        return _facts(_agents_only(self.g)) if self.g.has_virtual else self
+
+    @cached_property
+    def balanced(self) -> bool:
+        return self.g.is_balanced()
+
+    @cached_property
+    def lambda2_sym(self) -> float:
+        return self.g.lambda2_sym()
+
+
+@lru_cache(maxsize=256)
+def _facts(g: Digraph) -> _Facts:
+    return _Facts(g)
+
+
+def _bits(a: np.ndarray | None) -> tuple | None:
+    """An array as a memo key that tells apart what == would not (-0.0 and 0.0)."""
+    if a is None:
+        return None
+    a = np.ascontiguousarray(a)
+    return a.dtype.str, a.shape, a.tobytes()
+
+
+def _unbits(key: tuple | None) -> np.ndarray | None:
+    """The read-only array of a :func:`_bits` key."""
+    if key is None:
+        return None
+    dtype, shape, raw = key
+    return np.frombuffer(raw, dtype=dtype).reshape(shape)
 
 
 def report(built: Built) -> dict:
@@ -114,20 +210,18 @@ def report(built: Built) -> dict:
     items = out["assumptions"]
     graphs = built.graphs
 
+    facts = [_facts(g) for g in graphs]
+
     if graphs:
-        lam2 = [g.lambda2() for g in graphs]
-        lmax = [g.lambda_max() for g in graphs]
-        out["lambda2"] = float(min(lam2))
-        out["lambda_max"] = float(max(lmax))
-        out["eigenvalues"] = [
-            [[float(z.real), float(z.imag)] for z in g.eigenvalues()] for g in graphs
-        ]
+        out["lambda2"] = float(min(f.lambda2 for f in facts))
+        out["lambda_max"] = float(max(f.lambda_max for f in facts))
+        out["eigenvalues"] = [[list(z) for z in f.eigenvalue_pairs] for f in facts]
     if kind == "fixed" and graphs:
-        g = graphs[0]
+        f = facts[0]
         items.append(
             _item(
                 "spanning tree (Assumption 1)",
-                g.has_spanning_tree(),
+                f.spanning_tree,
                 "the (augmented) digraph has a spanning tree",
             )
         )
@@ -140,25 +234,22 @@ def report(built: Built) -> dict:
                 )
             )
         if delayed:
-            ok = g.eigenvalues_distinct_real()
             items.append(
                 _item(
                     "Laplacian eigenvalues distinct and real (Assumption 4)",
-                    ok,
-                    f"eigenvalues {np.round(g.eigenvalues(), 6).tolist()}",
+                    f.distinct_real,
+                    f"eigenvalues {f.eigenvalues_text}",
                 )
             )
     elif kind == "switching" and graphs:
-        for i, g in enumerate(graphs):
-            a = _agents_only(g)
+        for i, f in enumerate(facts):
+            a = f.agents
             items.append(
-                _item(f"graph {i + 1} balanced", a.is_balanced(), "Assumption 3 (among the agents)")
+                _item(f"graph {i + 1} balanced", a.balanced, "Assumption 3 (among the agents)")
             )
             if not virtual:
-                items.append(
-                    _item(f"graph {i + 1} spanning tree", a.has_spanning_tree(), "Assumption 3")
-                )
-        out["lambda2_sym"] = float(min(_agents_only(g).lambda2_sym() for g in graphs))
+                items.append(_item(f"graph {i + 1} spanning tree", a.spanning_tree, "Assumption 3"))
+        out["lambda2_sym"] = float(min(f.agents.lambda2_sym for f in facts))
         if virtual:
             to = built.scenario.virtual_agent.to
             every = to == "all" or sorted(set(to)) == list(range(1, built.m + 1))
@@ -171,11 +262,11 @@ def report(built: Built) -> dict:
             )
 
     shift = scn.controller.gamma if scn.problem == "stationary" else 0.0
-    _margin(built, out, kind, delayed, shift)
+    _margin(built, out, kind, delayed, shift, facts)
     if scn.problem == "stationary":
-        _problem1(built, out, items, kind, virtual, delayed)
+        _problem1(built, out, items, kind, virtual, delayed, facts)
     else:
-        _problem2(built, out, items, delayed)
+        _problem2(built, out, items, delayed, facts)
     if built.faults is not None:  # per interval between fault ticks: the remaining graph
         from coopsim.faults import theory_of_faults
 
@@ -192,7 +283,7 @@ MARGIN_METHOD = (
 )
 
 
-def _margin(built, out: dict, kind: str, delayed: bool, shift: float) -> None:
+def _margin(built, out: dict, kind: str, delayed: bool, shift: float, facts: list) -> None:
     """``delay_margin`` of a fixed graph (module docstring), or, where it is missing and
     the scenario has a delay, ``delay_margin_not_applicable`` with the reason."""
     scn = built.scenario
@@ -204,28 +295,38 @@ def _margin(built, out: dict, kind: str, delayed: bool, shift: float) -> None:
                 "switched loop do not decouple)"
             )
         return
+    key, value = _margin_entry(facts[0], shift, built.dt, scn.physics.time_scale, scn.control_hold)
+    out[key] = value if isinstance(value, str) else {k: _thaw(v) for k, v in value}
+
+
+def _thaw(v):
+    return list(v) if isinstance(v, tuple) else v
+
+
+@lru_cache(maxsize=256)
+def _margin_entry(facts: _Facts, shift: float, dt: float, time_scale: float, hold: str):
+    """("delay_margin", its entry as (key, value) pairs, lists as tuples) or
+    ("delay_margin_not_applicable", the reason): a function of the graph, the shift and
+    the clock, made once for the runs of a sweep that share them."""
     try:
-        lam = consensus_eigenvalues(built.graphs[0].laplacian())
         dm = delay_margin(
-            lam,
+            facts.consensus_eigenvalues,
             shift=shift,
-            dt=built.dt,
-            time_scale=scn.physics.time_scale,
-            sampled=scn.control_hold == "zoh",
+            dt=dt,
+            time_scale=time_scale,
+            sampled=hold == "zoh",
         )
     except ConfigError as exc:
-        out["delay_margin_not_applicable"] = str(exc)
-        return
+        return "delay_margin_not_applicable", str(exc)
     if not (np.isfinite(dm.continuous) and dm.continuous > 0):
-        out["delay_margin_not_applicable"] = f"no positive finite margin (got {dm.continuous!r})"
-        return
+        return "delay_margin_not_applicable", f"no positive finite margin (got {dm.continuous!r})"
     sampled = dm.sampled if dm.sampled is not None and np.isfinite(dm.sampled) else None
     res = {
         "continuous_s": float(dm.continuous),
         "sampled_s": None if sampled is None or sampled <= 0 else float(sampled),
         "dt": float(dm.dt),
         "method": MARGIN_METHOD,
-        "worst_eigenvalue": [float(dm.eigenvalue.real), float(dm.eigenvalue.imag)],
+        "worst_eigenvalue": (float(dm.eigenvalue.real), float(dm.eigenvalue.imag)),
         "crossing_omega": float(dm.omega),
         "shift": float(dm.shift),
         "time_scale": float(dm.time_scale),
@@ -235,9 +336,9 @@ def _margin(built, out: dict, kind: str, delayed: bool, shift: float) -> None:
         res["sampled_last_stable_s"] = float(f"{(n - 1) * dm.dt:.12g}")
         res["sampled_first_unstable_s"] = float(f"{n * dm.dt:.12g}")
         z = dm.sampled_eigenvalue
-        res["sampled_worst_eigenvalue"] = [float(z.real), float(z.imag)]
-    elif scn.control_hold != "zoh":
-        res["sampled_not_applicable"] = f"control_hold: {scn.control_hold} (no zero-order hold)"
+        res["sampled_worst_eigenvalue"] = (float(z.real), float(z.imag))
+    elif hold != "zoh":
+        res["sampled_not_applicable"] = f"control_hold: {hold} (no zero-order hold)"
     elif sampled is not None and sampled <= 0:
         res["sampled_unstable"] = True
         res["sampled_not_applicable"] = (
@@ -246,10 +347,10 @@ def _margin(built, out: dict, kind: str, delayed: bool, shift: float) -> None:
         )
     else:
         res["sampled_not_applicable"] = "no crossing found within twice the continuous margin"
-    out["delay_margin"] = res
+    return "delay_margin", tuple(res.items())
 
 
-def _tau_star_reason(built, out: dict, kind: str, gamma: float | None) -> str | None:
+def _tau_star_reason(built, out: dict, kind: str, gamma: float | None, facts) -> str | None:
     """Why tau* does not apply (its theorem's assumptions fail), or None when it does.
     ``gamma`` None for Problem 2 (pi / (2 lambda_max), no gamma condition)."""
     scn = built.scenario
@@ -257,22 +358,13 @@ def _tau_star_reason(built, out: dict, kind: str, gamma: float | None) -> str | 
         return "proximity graph with delay: no theorem of the paper covers it"
     if kind != "fixed":
         return "switching with delay: the paper omits this case (end of Section III-C)"
-    g = built.graphs[0]
-    if not g.has_spanning_tree():
+    f = facts[0]
+    if not f.spanning_tree:
         return "Assumption 4 fails: the graph has no spanning tree"
-    if not g.eigenvalues_distinct_real():
-        lam = g.eigenvalues()
-        scale = 1e-9 * max(1.0, float(np.abs(lam).max()))
-        if np.any(np.abs(lam.imag) > scale):
-            pairs = sorted(
-                {(round(z.real, 4), round(abs(z.imag), 4)) for z in lam if z.imag > scale}
-            )
-            what = "complex eigenvalues " + ", ".join(f"{a:g}+-{b:g}i" for a, b in pairs)
-        else:
-            what = "repeated eigenvalues"
+    if not f.distinct_real:
         return (
-            f"Assumption 4 fails: the Laplacian has {what}; the bound assumes distinct real "
-            "eigenvalues (see delay_margin for this graph)"
+            f"Assumption 4 fails: the Laplacian has {f.not_distinct_real}; the bound assumes "
+            "distinct real eigenvalues (see delay_margin for this graph)"
         )
     if gamma is not None and not 0 < gamma < out["lambda2"]:
         return (
@@ -282,11 +374,11 @@ def _tau_star_reason(built, out: dict, kind: str, gamma: float | None) -> str | 
     return None
 
 
-def _delay_items(built, out: dict, items: list, kind: str, gamma: float | None) -> None:
+def _delay_items(built, out: dict, items: list, kind: str, gamma: float | None, facts) -> None:
     """tau* (where it applies) and the delay-margin check, for a delayed scenario."""
     scn = built.scenario
     tau = worst_delay(scn)
-    reason = _tau_star_reason(built, out, kind, gamma)
+    reason = _tau_star_reason(built, out, kind, gamma, facts)
     if reason is not None:
         out["tau_star_not_applicable"] = reason
     else:
@@ -323,19 +415,13 @@ def _delay_items(built, out: dict, items: list, kind: str, gamma: float | None) 
     items.append(_item("tau below the delay margin (any digraph, sampled loop)", holds, detail))
 
 
-def _problem1(built, out, items, kind, virtual, delayed):
+def _problem1(built, out, items, kind, virtual, delayed, facts):
     scn, c = built.scenario, built.scenario.controller
-    om = omega_matrix(c.gamma, c.beta, built.mu)
-    eig = np.linalg.eigvals(om)
-    out["omega_eigenvalues"] = [[float(z.real), float(z.imag)] for z in eig]
+    mu = _bits(built.mu)
+    om = _omega(c.gamma, c.beta, mu)
+    out["omega_eigenvalues"] = [list(z) for z in om.pairs]
     out["mu"] = built.mu.tolist()
-    items.append(
-        _item(
-            "Omega Hurwitz",
-            bool((eig.real < 0).all()),
-            f"eigenvalues of Omega: {np.round(eig, 6).tolist()}",
-        )
-    )
+    items.append(_item("Omega Hurwitz", om.hurwitz, f"eigenvalues of Omega: {om.text}"))
     _horizons(built, out)
     if kind == "fixed" and built.graphs:
         lam2 = out["lambda2"]
@@ -387,37 +473,72 @@ def _problem1(built, out, items, kind, virtual, delayed):
         exact = np.isclose(v.alpha10, c.gamma) and np.isclose(v.q10_0, -c.beta / c.gamma)
         if not exact:
             b2 = -c.beta * c.gamma / (a1 - c.gamma)
-            eig2 = np.linalg.eigvals(omega_matrix(c.gamma, b2, built.mu))
-            out["omega_limit_eigenvalues"] = [[float(z.real), float(z.imag)] for z in eig2]
+            om2 = _omega(c.gamma, b2, mu)
+            out["omega_limit_eigenvalues"] = [list(z) for z in om2.pairs]
             items.append(
                 _item(
                     "Omega(beta') Hurwitz, beta' = -beta gamma / (alpha1 - gamma) (Lemma 4)",
-                    bool((eig2.real < 0).all()),
-                    f"beta' = {b2:.6g}, eigenvalues {np.round(eig2, 6).tolist()}; needed because "
+                    om2.hurwitz,
+                    f"beta' = {b2:.6g}, eigenvalues {om2.text}; needed because "
                     "alpha10 != gamma leaves e^(gamma t)(q1_j - q10) -> "
                     f"{a1 * c.beta / (a1 - c.gamma):.4g}, not 0",
                 )
             )
     if delayed:
-        _delay_items(built, out, items, kind, c.gamma)
-    if not (eig.real < 0).all():
+        _delay_items(built, out, items, kind, c.gamma, facts)
+    if not om.hurwitz:
         return  # no limit exists (Lemma 4); the failed check above says so
-    if built.graphs and kind == "fixed" and built.graphs[0].has_spanning_tree():
+    if built.graphs and kind == "fixed" and facts[0].spanning_tree:
         if virtual:
             out["c_predicted"] = [0.0] * built.n
         else:
-            w = built.graphs[0].left_eigenvector()
-            out["c_predicted"] = predicted_limit_theorem1(
-                _chained0(built), w, c.gamma, c.beta, built.mu
-            ).tolist()
+            out["c_predicted"] = list(_limit(built, facts[0]))
     elif kind == "switching" and built.graphs:
         if virtual:
             out["c_predicted"] = [0.0] * built.n
-        elif all(_agents_only(g).is_balanced() for g in built.graphs):
-            w = np.full(built.m, 1.0 / built.m)
-            out["c_predicted"] = predicted_limit_theorem1(
-                _chained0(built), w, c.gamma, c.beta, built.mu
-            ).tolist()
+        elif all(f.agents.balanced for f in facts):
+            out["c_predicted"] = list(_limit(built, None))
+
+
+class _Omega(NamedTuple):
+    pairs: tuple[tuple[float, float], ...]  # (re, im) of each eigenvalue
+    hurwitz: bool
+    text: str  # rounded to 6 digits, as the report prints them
+
+
+@lru_cache(maxsize=256)
+def _omega(gamma: float, beta: float, mu: tuple) -> _Omega:
+    """The eigenvalues of Omega(gamma, beta, mu) (mu a :func:`_bits` key), as the report
+    gives them; gamma > 0 and beta != 0 (the scenario checks them), so float keys are
+    exact."""
+    eig = np.linalg.eigvals(omega_matrix(gamma, beta, _unbits(mu)))
+    return _Omega(
+        tuple((float(z.real), float(z.imag)) for z in eig),
+        bool((eig.real < 0).all()),
+        str(np.round(eig, 6).tolist()),
+    )
+
+
+def _limit(built, facts: _Facts | None) -> tuple[float, ...]:
+    """Theorem 1's limit c at the run's initial state, with w the left eigenvector of the
+    graph of ``facts`` or, for None, uniform (balanced switching graphs)."""
+    scn, c = built.scenario, built.scenario.controller
+    chained = scn.agents.model == "chained"
+    offsets = None if chained else _bits(built.offsets)
+    return _limit_of(
+        facts, built.m, chained, _bits(built.initial), offsets, c.gamma, c.beta, _bits(built.mu)
+    )
+
+
+@lru_cache(maxsize=256)
+def _limit_of(facts, m, chained, initial, offsets, gamma, beta, mu) -> tuple[float, ...]:
+    q0 = _unbits(initial)
+    if not chained:  # poses: the chained states of (58)
+        from coopsim.model.chained import poses_to_chained
+
+        q0 = poses_to_chained(q0, _unbits(offsets))
+    w = np.full(m, 1.0 / m) if facts is None else facts.left_eigenvector
+    return tuple(predicted_limit_theorem1(q0, w, gamma, beta, _unbits(mu)).tolist())
 
 
 def _horizons(built, out: dict) -> None:
@@ -458,19 +579,11 @@ def _horizons(built, out: dict) -> None:
             )
 
 
-def _chained0(built) -> np.ndarray:
-    if built.scenario.agents.model == "chained":
-        return built.initial
-    from coopsim.model.chained import poses_to_chained
-
-    return poses_to_chained(built.initial, built.offsets)
-
-
-def _problem2(built, out, items, delayed):
+def _problem2(built, out, items, delayed, facts):
     _assumptions_5_6(built, out, items)
     if delayed:
         kind = "fixed" if built.scenario.graph is not None else "switching"
-        _delay_items(built, out, items, kind, None)
+        _delay_items(built, out, items, kind, None, facts)
 
 
 def _assumptions_5_6(built, out: dict, items: list) -> None:
