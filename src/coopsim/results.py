@@ -39,11 +39,38 @@ def metric_series_batch(builts: list[Built], record, cs: list) -> list[dict[str,
     """:func:`metric_series` of B runs of one batch at once, from their shared record
     (coopsim.sim.record.Record, (K+1, B, ...)): one dict per run, cut at the run's end.
     ``cs`` holds each run's predicted limit (or None)."""
-    if any(c is None for c in cs) and not all(c is None for c in cs):
+    named = _batch_series(builts, record, cs)
+    if named is None:
         return [
             metric_series(b, record.arrays(i), None if c is None else np.asarray(c))
             for i, (b, c) in enumerate(zip(builts, cs, strict=True))
         ]
+    return [{k: v[: e + 1, b] for k, v in named.items()} for b, e in enumerate(record.end)]
+
+
+def batch_metrics(builts: list[Built], record, cs: list) -> tuple[list[dict], list[dict]]:
+    """Each run's metric series (:func:`metric_series_batch`) and their summary (the
+    ``metrics`` of summary.json, coopsim.analysis.metrics.summarize), the summaries made
+    for the whole batch at once: the same values as run by run."""
+    named = _batch_series(builts, record, cs)
+    tols = [b.scenario.output.tolerance for b in builts]
+    ends = record.end
+    t = np.arange(int(ends.max()) + 1) * record.dt  # each run's t is the start of this
+    if named is None:
+        series = metric_series_batch(builts, record, cs)
+        return series, [
+            metrics.summarize(t[: e + 1], one, tol)
+            for one, e, tol in zip(series, ends, tols, strict=True)
+        ]
+    series = [{k: v[: e + 1, b] for k, v in named.items()} for b, e in enumerate(ends)]
+    return series, metrics.summarize_batch(t, named, ends, tols)
+
+
+def _batch_series(builts: list[Built], record, cs: list) -> dict[str, np.ndarray] | None:
+    """The metric series of the batch, {name: (rows, B)} (rows past a run's end: anything),
+    or None when some runs have a predicted limit and others not (then run by run)."""
+    if any(c is None for c in cs) and not all(c is None for c in cs):
+        return None
     ends = record.end
     rows = int(ends.max()) + 1
     s = record.s[:rows].copy()
@@ -54,7 +81,7 @@ def metric_series_batch(builts: list[Built], record, cs: list) -> list[dict[str,
     refs = [b.reference_at(s[:, i]) for i, b in enumerate(builts)]
     ref = {k: np.stack([r[k] for r in refs], axis=1) for k in refs[0]}  # (rows, B, ...)
     with np.errstate(all="ignore"):  # an ended run's rows past its end may be anything
-        named = metrics.series(
+        return metrics.series(
             {"q": record.q[:rows], "state": record.state[:rows]},
             offsets=np.stack([b.formation for b in builts]) if robots else None,
             c=None if cs[0] is None else np.stack([np.asarray(c) for c in cs])[:, None, :],
@@ -62,7 +89,6 @@ def metric_series_batch(builts: list[Built], record, cs: list) -> list[dict[str,
             desired_pose=ref.get("pose"),
             working=None if record.working is None else record.working[:rows],  # all True
         )
-    return [{k: v[: e + 1, b] for k, v in named.items()} for b, e in enumerate(ends)]
 
 
 def summarize(
@@ -74,17 +100,21 @@ def summarize(
     wall: float,
     arrays: dict,
     named: dict,
+    metrics_summary: dict | None = None,
 ) -> dict:
     """summary.json as plain data. ``wall`` is the loop's wall time in s, ``arrays`` the
-    record's arrays, ``named`` the metric series."""
+    record's arrays, ``named`` the metric series; ``metrics_summary`` their summary where
+    it is made already (:func:`batch_metrics`)."""
     scn = built.scenario
+    if metrics_summary is None:
+        metrics_summary = metrics.summarize(arrays["t"], named, scn.output.tolerance)
     out = {
         "scenario": scn.name,
         "mode": mode,
         "status": outcome.status,
         "t_end": float(outcome.t_end),
         "final_chained": arrays["q"][-1].tolist(),
-        "metrics": metrics.summarize(arrays["t"], named, scn.output.tolerance),
+        "metrics": metrics_summary,
         "theory": theory,
         "wall_time_s": wall,
         "real_time_factor": float(outcome.t_end / wall) if wall > 0 else None,

@@ -10,7 +10,7 @@ from pathlib import Path
 from coopsim.build import Built, build
 from coopsim.config import Scenario
 from coopsim.errors import CoopsimError
-from coopsim.results import metric_series_batch, summarize
+from coopsim.results import batch_metrics, summarize
 from coopsim.sim.loop import Outcome
 from coopsim.simulation import Result, Simulation
 from coopsim.theory import enforce, report
@@ -93,7 +93,7 @@ def run_batch(
         t0 = time.perf_counter()
         outcomes = parts.loop().run()
         wall = (time.perf_counter() - t0) / len(members)
-        series = metric_series_batch(
+        series, metric_summaries = batch_metrics(
             [builts[i][0] for i in members],
             outcomes[0].record,
             [builts[i][1].get("c_predicted") for i in members],
@@ -104,7 +104,14 @@ def run_batch(
             named = series[b]
             oc.plant = parts.plant.describe(b)
             summary = summarize(
-                built, oc, theory=theory, mode=mode, wall=wall, arrays=arrays, named=named
+                built,
+                oc,
+                theory=theory,
+                mode=mode,
+                wall=wall,
+                arrays=arrays,
+                named=named,
+                metrics_summary=metric_summaries[b],
             )
             out[i] = Result(built, oc, theory, summary, arrays, named, wall)
         if any(oc.status == "interrupted" for oc in outcomes):

@@ -27,6 +27,8 @@ order of the plain formulas (bit for bit), and a run's series are those of its r
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 
@@ -180,4 +182,47 @@ def summarize(t: np.ndarray, named: dict, tol: float) -> dict:
             "tolerance": tol,
             "time_to_tolerance": settling_time(t, x, tol),
         }
+    return out
+
+
+def summarize_batch(t: np.ndarray, named: dict, ends: np.ndarray, tols: list) -> list[dict]:
+    """:func:`summarize` of B runs at once: ``named`` {name: (rows, B) series} on the ticks
+    ``t`` (rows,), run b's rows 0..ends[b] (what lies past them is ignored), ``tols`` (B,)
+    each run's tolerance. One dict per run, equal to ``summarize(t[:e + 1], {name:
+    x[:e + 1, b]}, tols[b])`` with e = ends[b]: the same values, a few passes over the
+    batch instead of a few small ones per run and metric."""
+    ends = np.asarray(ends)
+    B, rows = len(ends), t.shape[0]
+    cols = np.arange(B)
+    past = np.arange(rows)[:, None] > ends  # (rows, B)
+    tol = np.asarray(tols, dtype=float)
+    per_name = {}
+    for name, x in named.items():
+        final = x[ends, cols].tolist()
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN run: redone below
+            peak = np.nanmax(np.where(past, np.nan, x), axis=0)
+        # a maximum is exact in any order, but the sign of a zero one and which NaN comes
+        # back may not be: those runs (rare) take the one-run path
+        again = np.flatnonzero(~(peak != 0.0))
+        peak = peak.tolist()
+        for b in again.tolist():
+            peak[b] = float(np.nanmax(x[: ends[b] + 1, b]))
+        above = ~(x < tol) & ~past
+        last = rows - 1 - np.argmax(above[::-1], axis=0)  # the last row above tol
+        settle = t[np.minimum(last + 1, rows - 1)].tolist()
+        never = (last == ends).tolist()
+        settled = (~above.any(axis=0)).tolist()
+        per_name[name] = final, peak, settle, never, settled
+    out = []
+    for b in range(B):
+        one = {}
+        for name, (final, peak, settle, never, settled) in per_name.items():
+            one[name] = {
+                "final": final[b],
+                "max": peak[b],
+                "tolerance": tols[b],
+                "time_to_tolerance": float(t[0]) if settled[b] else None if never[b] else settle[b],
+            }
+        out.append(one)
     return out
