@@ -67,18 +67,28 @@ def _mean0(xt: np.ndarray) -> np.ndarray:
 def formation_error(poses: np.ndarray, offsets: np.ndarray, working=None) -> np.ndarray:
     r = poses[..., :2]
     if working is None:
-        offsets = np.asarray(offsets)
-        rt = _cols(r)  # (m, 2, ...)
-        ot = _cols(offsets - offsets.mean(axis=-2, keepdims=True), like=r)
-        dev = (rt - _mean0(rt)) - ot
-        np.square(dev, out=dev)
-        sq = np.moveaxis(dev[:, 0] + dev[:, 1], 0, -1).copy()  # (..., m): numpy's order
-        return np.sqrt(sq.mean(axis=-1))  # of a mean over a contiguous axis (pairwise)
+        return _formation_error(r, _centred(offsets))
     offsets = np.broadcast_to(offsets, r.shape)
     dev = (r - _mean(r, working)) - (offsets - _mean(offsets, working))
     sq = (dev**2).sum(axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.sqrt(np.where(working, sq, 0.0).sum(axis=-1) / working.sum(axis=-1))
+
+
+def _centred(offsets) -> np.ndarray:
+    offsets = np.asarray(offsets)
+    return offsets - offsets.mean(axis=-2, keepdims=True)
+
+
+def _formation_error(r: np.ndarray, centred: np.ndarray) -> np.ndarray:
+    """formation_error without faults, of positions r (..., m, 2), the offsets centred
+    (:func:`_centred`: once for a whole record, not per block)."""
+    rt = _cols(r)  # (m, 2, ...)
+    dev = np.subtract(rt, _mean0(rt), out=rt)
+    dev -= _cols(centred, like=r)
+    np.square(dev, out=dev)
+    sq = np.moveaxis(dev[:, 0] + dev[:, 1], 0, -1).copy()  # (..., m): numpy's order
+    return np.sqrt(sq.mean(axis=-1))  # of a mean over a contiguous axis (pairwise)
 
 
 def heading_spread(poses: np.ndarray, working=None) -> np.ndarray:
@@ -92,18 +102,26 @@ def heading_spread(poses: np.ndarray, working=None) -> np.ndarray:
 
 def disagreement(q: np.ndarray, working=None) -> np.ndarray:
     if working is None:
-        qt = _cols(q)
-        dev = np.subtract(qt, _mean0(qt), out=qt)
-        return np.abs(dev, out=dev).max(axis=(0, 1))
+        return _disagreement(_cols(q))
     return _max(np.abs(q - _mean(q, working)), working, (-1, -2))
+
+
+def _disagreement(qt: np.ndarray) -> np.ndarray:
+    """disagreement without faults, of qt = _cols(q) (left as it is)."""
+    dev = qt - _mean0(qt)
+    return np.abs(dev, out=dev).max(axis=(0, 1))
 
 
 def limit_error(q: np.ndarray, c: np.ndarray, working=None) -> np.ndarray:
     if working is None:
-        qt = _cols(q)
-        dev = np.subtract(qt, _cols(np.asarray(c), like=q), out=qt)
-        return np.abs(dev, out=dev).max(axis=(0, 1))
+        return _limit_error(_cols(q), np.asarray(c), q)
     return _max(np.abs(q - c), working, (-1, -2))
+
+
+def _limit_error(qt: np.ndarray, c: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """limit_error without faults, of qt = _cols(q), which it overwrites."""
+    dev = np.subtract(qt, _cols(c, like=q), out=qt)
+    return np.abs(dev, out=dev).max(axis=(0, 1))
 
 
 def centroid_error(poses: np.ndarray, desired_pose: np.ndarray, working=None) -> np.ndarray:
@@ -132,31 +150,44 @@ def series(arrays: dict, *, offsets=None, c=None, qd=None, desired_pose=None, wo
     alone): a block's temporaries stay in the cache, where a whole batch's would be fresh
     memory (page faults) on each operation."""
     q = arrays["q"]
+    c = None if c is None else np.asarray(c)
+    centred = None if offsets is None or working is not None else _centred(offsets)
     step = max(1, _BLOCK // max(q[0].size, 1))
-    if q.shape[0] > step:
-        blocks = [
-            series(
-                {k: arrays[k][i : i + step] for k in ("q", "state") if k in arrays},
-                offsets=offsets,
-                c=c,
-                qd=None if qd is None else qd[i : i + step],
-                desired_pose=None if desired_pose is None else desired_pose[i : i + step],
-                working=None if working is None else working[i : i + step],
-            )
-            for i in range(0, q.shape[0], step)
-        ]
-        return {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
-    w = working
-    out = {"disagreement": disagreement(q, w)}
+    if q.shape[0] <= step:
+        return _series(arrays, offsets, centred, c, qd, desired_pose, working)
+    blocks = [
+        _series(
+            {k: arrays[k][i : i + step] for k in ("q", "state") if k in arrays},
+            offsets,
+            centred,
+            c,
+            None if qd is None else qd[i : i + step],
+            None if desired_pose is None else desired_pose[i : i + step],
+            None if working is None else working[i : i + step],
+        )
+        for i in range(0, q.shape[0], step)
+    ]
+    return {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
+
+
+def _series(arrays, offsets, centred, c, qd, desired_pose, w) -> dict:
+    """:func:`series` of one block of ticks; ``centred`` the offsets centred (no faults)."""
+    q = arrays["q"]
+    qt = _cols(q) if w is None else None  # shared by disagreement and limit_error
+    out = {"disagreement": disagreement(q, w) if qt is None else _disagreement(qt)}
     if offsets is not None:
         poses = arrays["state"]
-        out["formation_error"] = formation_error(poses, offsets, w)
+        out["formation_error"] = (
+            formation_error(poses, offsets, w)
+            if centred is None
+            else _formation_error(poses[..., :2], centred)
+        )
         out["heading_spread"] = heading_spread(poses, w)
         if desired_pose is not None:
             out["centroid_error"] = centroid_error(poses, desired_pose, w)
             out["heading_error"] = heading_error(poses, desired_pose, w)
     if c is not None:
-        out["limit_error"] = limit_error(q, np.asarray(c), w)
+        out["limit_error"] = limit_error(q, c, w) if qt is None else _limit_error(qt, c, q)
     if qd is not None:
         out["tracking_error"] = tracking_error(q, qd, w)
     return out
