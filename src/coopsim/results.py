@@ -19,6 +19,7 @@ from coopsim.build import Built
 from coopsim.config import scenario_dict
 from coopsim.faults import plot_events
 from coopsim.sim.loop import Outcome
+from coopsim.sim.record import _small_pages
 
 
 def metric_series(built: Built, arrays: dict, c: np.ndarray | None) -> dict[str, np.ndarray]:
@@ -51,19 +52,24 @@ def metric_series_batch(builts: list[Built], record, cs: list) -> list[dict[str,
 def batch_metrics(builts: list[Built], record, cs: list) -> tuple[list[dict], list[dict]]:
     """Each run's metric series (:func:`metric_series_batch`) and their summary (the
     ``metrics`` of summary.json, coopsim.analysis.metrics.summarize), the summaries made
-    for the whole batch at once: the same values as run by run."""
-    named = _batch_series(builts, record, cs)
-    tols = [b.scenario.output.tolerance for b in builts]
-    ends = record.end
-    t = np.arange(int(ends.max()) + 1) * record.dt  # each run's t is the start of this
-    if named is None:
-        series = metric_series_batch(builts, record, cs)
-        return series, [
-            metrics.summarize(t[: e + 1], one, tol)
-            for one, e, tol in zip(series, ends, tols, strict=True)
-        ]
-    series = [{k: v[: e + 1, b] for k, v in named.items()} for b, e in enumerate(ends)]
-    return series, metrics.summarize_batch(t, named, ends, tols)
+    for the whole batch at once: the same values as run by run.
+
+    The batch's series and temporaries are large arrays (8 MB a series at B = 1024), made
+    on small pages as the record is (coopsim.sim.record: a huge page's first touch
+    compacts memory here; the metrics took 0.3-0.5 s instead of 0.2 at B = 1024)."""
+    with _small_pages():
+        named = _batch_series(builts, record, cs)
+        tols = [b.scenario.output.tolerance for b in builts]
+        ends = record.end
+        t = np.arange(int(ends.max()) + 1) * record.dt  # each run's t is the start of this
+        if named is None:
+            series = metric_series_batch(builts, record, cs)
+            return series, [
+                metrics.summarize(t[: e + 1], one, tol)
+                for one, e, tol in zip(series, ends, tols, strict=True)
+            ]
+        series = [{k: v[: e + 1, b] for k, v in named.items()} for b, e in enumerate(ends)]
+        return series, metrics.summarize_batch(t, named, ends, tols)
 
 
 def _batch_series(builts: list[Built], record, cs: list) -> dict[str, np.ndarray] | None:
