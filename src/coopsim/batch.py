@@ -136,6 +136,16 @@ def parts_of(
             "shape-setting key",
             hint="coopsim.batch.groups splits runs into batches that can",
         )
+    return grouped_parts(builts, mode, seeds=seeds, controller=controller)
+
+
+def grouped_parts(
+    builts: list[Built], mode: str, *, seeds: list[int] | None = None, controller=None
+) -> Parts:
+    """:func:`parts_of` for runs that :func:`groups` put in one batch (their key is not
+    asked again: ~14 us a run)."""
+    if mode not in MODES:
+        raise ConfigError("--mode", f"must be one of {', '.join(MODES)}", value=mode)
     first = builts[0]
     B = len(builts)
     hold = first.scenario.control_hold

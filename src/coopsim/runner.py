@@ -62,7 +62,7 @@ def run_batch(
     result is what ``run_scenario`` would give for that scenario alone (its arrays equal
     to it, bit for bit, or within 1e-12 where a reduction order differs). A Ctrl-C ends
     the batch in progress (its runs read as interrupted) and starts no other."""
-    from coopsim.batch import groups, parts_of
+    from coopsim.batch import grouped_parts, groups
 
     out: list[Result | CoopsimError | None] = [None] * len(scenarios)
     builts: dict[int, tuple[Built, dict]] = {}
@@ -85,7 +85,7 @@ def run_batch(
     for group in groups([builts[i][0] for i in order], mode, size=batch):
         members = [order[g] for g in group]
         try:
-            parts = parts_of([builts[i][0] for i in members], mode)
+            parts = grouped_parts([builts[i][0] for i in members], mode)
         except CoopsimError as exc:
             for i in members:
                 out[i] = exc
