@@ -530,6 +530,23 @@ def test_sampler_interpolates_poses_and_holds_the_graph(runs):
         load_run(runs["chained"])
 
 
+def test_the_floor_reaches_a_group_span_beyond_every_pose(runs):
+    """Fig. 4 drives its group ~30 m from the start at 0.4 m/unit; the follow camera frames
+    the group, so the floor runs on beyond the farthest pose by the group's widest span
+    (with a margin of 1 m the last frames showed the floor's edge)."""
+    from coopsim.render.data import load_run
+    from coopsim.render.scene import FLOOR_MARGIN, floor_half
+
+    run = load_run(runs["fig04"])
+    xy = run.poses[..., :2] * run.scale
+    span = float((xy.max(axis=1) - xy.min(axis=1)).max())
+    assert span > 5.0 * FLOOR_MARGIN
+    p0 = xy[0]
+    centre = (p0.min(axis=0) + p0.max(axis=0)) / 2
+    reach = np.abs(xy.reshape(-1, 2) - centre).max(axis=0)
+    np.testing.assert_allclose(floor_half(run, run.scale), reach + span)
+
+
 def test_follow_camera_keeps_the_group_in_view():
     from coopsim.render.camera import camera_path
 

@@ -86,9 +86,10 @@ def _formation_error(r: np.ndarray, centred: np.ndarray) -> np.ndarray:
     rt = _cols(r)  # (m, 2, ...)
     dev = np.subtract(rt, _mean0(rt), out=rt)
     dev -= _cols(centred, like=r)
-    np.square(dev, out=dev)
-    sq = np.moveaxis(dev[:, 0] + dev[:, 1], 0, -1).copy()  # (..., m): numpy's order
-    return np.sqrt(sq.mean(axis=-1))  # of a mean over a contiguous axis (pairwise)
+    with np.errstate(over="ignore"):  # a run gone beyond ~1e154 units: inf, not a warning
+        np.square(dev, out=dev)
+        sq = np.moveaxis(dev[:, 0] + dev[:, 1], 0, -1).copy()  # (..., m): numpy's order
+        return np.sqrt(sq.mean(axis=-1))  # of a mean over a contiguous axis (pairwise)
 
 
 def heading_spread(poses: np.ndarray, working=None) -> np.ndarray:

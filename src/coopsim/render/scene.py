@@ -83,13 +83,17 @@ _ZERO3 = np.zeros(3)
 
 
 def floor_half(run: SavedRun, scale: float) -> np.ndarray:
-    """Half extents (m) of a floor, centred as build_world centres it, under every pose."""
+    """Half extents (m) of a floor, centred as build_world centres it, under every pose,
+    with a margin of the group's widest span (at least FLOOR_MARGIN): the follow camera
+    frames the group, so a group that ends at the floor's edge would show the edge."""
     pts0 = run.poses[0, :, :2] * scale
     centre = (pts0.min(axis=0) + pts0.max(axis=0)) / 2
-    allpts = run.poses[..., :2].reshape(-1, 2) * scale
+    xy = run.poses[..., :2] * scale
+    margin = max(FLOOR_MARGIN, float((xy.max(axis=1) - xy.min(axis=1)).max()))
+    allpts = xy.reshape(-1, 2)
     if run.ref_pose is not None:
         allpts = np.vstack([allpts, run.ref_pose[:, :2] * scale])
-    return np.minimum(np.abs(allpts - centre).max(axis=0) + FLOOR_MARGIN, MAX_FLOOR)
+    return np.minimum(np.abs(allpts - centre).max(axis=0) + margin, MAX_FLOOR)
 
 
 class RunScene:
