@@ -135,19 +135,18 @@ class Simulation:
         self._loop = parts.loop()
         self._outcome: Outcome | None = None
         self._wall = 0.0
-        self._one_delay = self._paper_channel_delay()
+        self._held_ok = self._fixed_without_faults()
 
-    def _paper_channel_delay(self) -> int | None:
-        """N where the run has the paper's channel over a fixed graph (one delay of N ticks
-        on every link, no jitter, no loss, no faults, the zero-order hold), else None."""
-        loop, ch = self._loop, self.built.channel
-        if type(loop) is not Loop or type(loop.network) is not Network or loop.faults:
-            return None
-        if not isinstance(self.built.topology, FixedTopology):
-            return None
-        if ch.jitter or ch.loss != "none" or ch.link_delay is not None:
-            return None
-        return int(ch.delay)
+    def _fixed_without_faults(self) -> bool:
+        """Whether the run's comms are the discrete loop's Network over a fixed graph
+        without faults (the links' weights stay those of the first tick)."""
+        loop = self._loop
+        return (
+            type(loop) is Loop
+            and type(loop.network) is Network
+            and not loop.faults
+            and isinstance(self.built.topology, FixedTopology)
+        )
 
     def step(self, command: np.ndarray | None = None) -> None:
         """One control tick: the scenario's controller, or ``command`` (m, 2) as the plant's
@@ -232,21 +231,16 @@ class Simulation:
         return {k: (v if k in ("src", "dst") else v[0]) for k, v in box.items()}
 
     def held_messages(self) -> tuple[np.ndarray, int] | None:
-        """``inbox`` without a copy per link, where every link holds messages of one tick:
-        on the paper's channel over a fixed graph (one delay N on every link, no jitter, no
-        loss, no faults) a link holds after tick k the messages broadcast at tick
-        max(k - N, 0) (coopsim.sim.comms.Network), so link l's ``sender`` and ``own`` are
-        rows ``src[l]`` and ``dst[l]`` of those messages. (messages (n_nodes, n_message), a
-        view of the comms history: read it, do not write it, before the next tick; their
-        age in ticks), or None on any other channel and before the first tick (read
-        ``inbox`` there)."""
-        loop, delay = self._loop, self._one_delay
-        if delay is None or loop.last is None:
+        """``inbox`` without a copy per link, where every link holds messages of one tick
+        (``coopsim.sim.comms.Network.held``: the paper's channel, one delay on every link,
+        no jitter, no loss) over a fixed graph without faults: (messages (n_nodes,
+        n_message), a view of the comms history: read it, do not write it, before the
+        next tick; their age in ticks), or None on any other channel and before the first
+        tick (read ``inbox`` there)."""
+        loop = self._loop
+        if not self._held_ok or loop.last is None:
             return None
-        k = loop.k - 1
-        stamp = max(k - delay, 0)
-        net = loop.network
-        return net.history[stamp % net.hlen, 0], k - stamp
+        return loop.network.held(loop.k - 1)
 
     def initial_inbox(self) -> dict[str, np.ndarray]:
         """What each link holds before the first tick, by the comms layer's convention that

@@ -253,6 +253,20 @@ class Network:
             "age": k - stamp,
         }
 
+    def held(self, k: int, run: int = 0) -> tuple[np.ndarray, int] | None:
+        """:meth:`inbox` of one run without a copy per link, where every link holds
+        messages of one tick: on the Laplacian path (one delay N on every link, no jitter,
+        loss or extra fault delay) each link holds after tick k the messages broadcast at
+        tick max(k - N, 0), so link l's ``sender`` and ``own`` are rows ``src[l]`` and
+        ``dst[l]`` of them. Returns (messages (n_nodes, c), a view of the history: read it
+        before the next tick, do not write it; their age in ticks), or None for a run on
+        another path and before the first exchange."""
+        pos = np.flatnonzero(self._lap_rows == run)
+        if self.history is None or pos.size == 0 or self._extra is not None:
+            return None
+        stamp = max(k - int(self._lap_delay[pos[0]]), 0)
+        return self.history[stamp % self.hlen, run], k - stamp
+
     def exchange(self, k: int, y: np.ndarray, positions=None):
         """(r (B, m, c), graph index (B,), ages (B, m)) at tick k (class docstring)."""
         self._push(k, y)
