@@ -100,8 +100,7 @@ class Reward:
         self.duration = scn.duration
         self.robots = scn.agents.model == "unicycle"
         rates = [t for t in TERMS if t != "termination" and self.weights[t] > 0]
-        self._terms = [(t, getattr(self, f"_{t}")) for t in rates]
-        self._weighted = [(t, self.weights[t], cost) for t, cost in self._terms]
+        self._weighted = [(t, self.weights[t], getattr(self, f"_{t}")) for t in rates]
         self.needs_applied = self.weights["safety"] > 0  # the safety term reads it
         self._inv = np.where(np.isfinite(a_max), 1.0 / a_max, 1.0)
         if self.robots:
@@ -115,20 +114,11 @@ class Reward:
             self._centre = foot.centre / scale  # scenario units along the heading
             self._reach = 2.0 * foot.radius / scale  # circles touch at this distance
             self._reach2 = self._reach * self._reach
-            # (x, y, theta) -> how far a footprint centre can have moved: |dx| + |dy| +
-            # |centre| |dtheta| (the centre sits on the heading axis)
-            # a pose change of at most e per component moves the centre at most
+            # a pose change of at most e per component moves the footprint centre at most
             # |dx| + |dy| + |centre| |dtheta| <= (2 + |centre|) e (on the heading axis)
             self._reach_of_move = 2.0 + abs(self._centre)
             self._seen: np.ndarray | None = None  # poses at the last pairwise test
             self._clear = -np.inf  # the closest pair's clearance then (scenario units)
-
-    def costs(self, *, state, desired, action, applied) -> dict[str, float]:
-        """{term: cost rate} of the active rate terms, at the true ``state`` (poses (m, 3)
-        of robots or chained states (m, n)), the ``desired`` pose (3,) or q^d (n,)
-        (tracking), the ``action`` (m, 2) and the command ``applied`` after the safety
-        filter (m, 2)."""
-        return {t: cost(state, desired, action, applied) for t, cost in self._terms}
 
     def _formation(self, state, desired, action, applied) -> float:
         if not self.robots:
@@ -183,7 +173,12 @@ class Reward:
         return float(np.add.reduce(h) / len(h))  # h.mean(), without its Python layers
 
     def step(self, *, state, desired, action, applied, diverged: bool, s: float):
-        """(costs, reward): :meth:`costs` and :meth:`total` in one pass over the terms."""
+        """(costs, reward) of one step: {term: cost rate} of the active rate terms, at the
+        true ``state`` (poses (m, 3) of robots or chained states (m, n)), the ``desired``
+        pose (3,) or q^d (n,) (tracking), the ``action`` (m, 2) and the command
+        ``applied`` after the safety filter (m, 2); and the reward, -dt times their
+        weighted sum, less the termination term for the controller time left when the
+        run ``diverged`` (s: the clock reached)."""
         costs, rate = {}, 0
         for t, weight, cost in self._weighted:
             c = costs[t] = cost(state, desired, action, applied)
@@ -192,12 +187,3 @@ class Reward:
         if diverged:
             reward -= self.weights["termination"] * max(self.duration - s, 0.0)
         return costs, float(reward)
-
-    def total(self, costs: dict[str, float], *, diverged: bool, s: float) -> float:
-        """The step's reward from its ``costs``; ``diverged`` adds the termination term
-        for the remaining controller time (s: the clock reached)."""
-        rate = sum(self.weights[t] * c for t, c in costs.items())
-        reward = -self.dt * rate
-        if diverged:
-            reward -= self.weights["termination"] * max(self.duration - s, 0.0)
-        return float(reward)
