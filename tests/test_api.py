@@ -222,6 +222,34 @@ def test_batch_metrics_equal_each_runs_own():
                 np.testing.assert_allclose(x, alone.series[name], rtol=1e-12, atol=1e-12)
 
 
+def test_batch_metric_summaries_are_each_runs_own():
+    """metrics.summarize_batch (final, max, settling time of B runs at once) against
+    metrics.summarize run by run, on series with NaN, inf, signed zeros, runs settled from
+    the start, never settled, ending early (rows past a run's end are garbage), and one
+    tolerance per run: the same summaries (repr: NaN and -0.0 count)."""
+    from coopsim.analysis.metrics import summarize, summarize_batch
+
+    rng = np.random.default_rng(11)
+    rows, B = 40, 9
+    t = 0.01 * np.arange(rows)
+    x = np.abs(rng.normal(0.0, 1.0, (rows, B))) * np.exp(-0.2 * np.arange(rows))[:, None]
+    x[:, 1] = 0.0  # settled from the start, a zero maximum
+    x[:, 2] = -0.0
+    x[5, 3] = np.nan
+    x[:, 4] = np.nan  # all NaN
+    x[7, 5] = np.inf  # an infinite maximum; the run settles after it
+    x[:, 6] = 10.0  # never settles
+    ends = np.array([39, 39, 20, 39, 39, 39, 39, 3, 0])
+    x[ends[7] + 1 :, 7] = -1e300  # garbage past the end
+    tols = [0.05, 0.05, 0.05, 0.1, 0.05, 0.01, 1.0, 0.5, 0.05]
+    named = {"a": x, "b": x[::-1].copy()}
+    batch = summarize_batch(t, named, ends, tols)
+    for b in range(B):
+        e = ends[b]
+        alone = summarize(t[: e + 1], {k: v[: e + 1, b] for k, v in named.items()}, tols[b])
+        assert repr(batch[b]) == repr(alone), b
+
+
 def test_a_user_controller_by_import_path_in_run_sweep_and_delay_margin(tmp_path, capsys):
     """--controller MODULE:CLASS (the scenario key controller.custom) runs the user's law
     in every command; no theorem is claimed and the summary names the controller."""
