@@ -19,7 +19,7 @@ from coopsim.build import Built
 from coopsim.config import scenario_dict
 from coopsim.faults import plot_events
 from coopsim.sim.loop import Outcome
-from coopsim.sim.record import _small_pages
+from coopsim.sim.record import small_pages
 
 
 def metric_series(built: Built, arrays: dict, c: np.ndarray | None) -> dict[str, np.ndarray]:
@@ -57,7 +57,7 @@ def batch_metrics(builts: list[Built], record, cs: list) -> tuple[list[dict], li
     The batch's series and temporaries are large arrays (8 MB a series at B = 1024), made
     on small pages as the record is (coopsim.sim.record: a huge page's first touch
     compacts memory here; the metrics took 0.3-0.5 s instead of 0.2 at B = 1024)."""
-    with _small_pages():
+    with small_pages():
         named = _batch_series(builts, record, cs)
         tols = [b.scenario.output.tolerance for b in builts]
         ends = record.end

@@ -124,13 +124,13 @@ def _grow(arr: np.ndarray, rows: int) -> np.ndarray:
     in madvise mode with direct compaction (this project's VMs), each first touch of such
     an array then compacts memory: a (1001, 256, 5, 3) record took 0.5 s to fill instead
     of 0.04 s. The record is written a row at a time, so small pages lose nothing."""
-    with _small_pages():
+    with small_pages():
         out = np.empty((rows, *arr.shape[1:]), dtype=arr.dtype)
     out[: len(arr)] = arr
     return out
 
 
-class _small_pages:
+class small_pages:
     """Within the block, numpy does not madvise new large arrays for huge pages."""
 
     try:  # numpy >= 2
