@@ -715,3 +715,160 @@ def test_the_scenarios_env_key_sets_the_reward_weights():
     assert core.spec.reward.formation == 2.5 and core.spec.reward.effort == 0
     with pytest.raises(ConfigError, match=r"env\.reward\.formaton"):
         EnvCore(f, sets=["env.reward={formaton: 1}"])
+
+
+# --- the step against the straightforward computation -----------------------------------
+
+
+def reference_rows(core, measured, chained, s, qd, box, age_offset):
+    """(m, dim) observation rows built agent by agent, slot by slot, as the docstring of
+    coopsim.envs.observations describes them: no buffers, no gather, the inbox per link."""
+    lay, dt, m = core.layout, core.dt, core.m
+    f, offset = lay.fields, core.built.n_nodes - m  # agent j is node j + offset
+    rows = np.zeros((m, lay.dim))
+    for j in range(m):
+        if core.robots:
+            rows[j, f["pose"]] = measured[j]
+            rows[j, f["offset"]] = core.built.formation[j]
+        rows[j, f["chained"]] = chained[j]
+        rows[j, f["time"]] = s
+        if qd is not None:
+            rows[j, f["desired"]] = qd
+        for i, sender in enumerate(core.observer.senders[j]):
+            if sender < 0:
+                continue  # padding: all zeros
+            (link,) = np.flatnonzero(
+                (box["dst"] == j + offset) & (box["src"] == sender - 1 + offset)
+            )
+            if box["weight"][link] <= 0:
+                continue  # a link outside the active graph: all zeros
+            part = lay.slot(i)
+            rows[j, part["message"]] = box["sender"][link]
+            rows[j, part["own"]] = box["own"][link]
+            rows[j, part["weight"]] = box["weight"][link]
+            rows[j, part["age"]] = (box["age"][link] + age_offset) * dt
+            rows[j, part["mask"]] = 1.0
+    return rows
+
+
+def reference_costs(core, state, action, applied, desired):
+    """{term: cost rate} of coopsim.envs.rewards' docstring, each term in plain numpy:
+    every pair for the collision term, the formation's deviations from their mean."""
+    from coopsim.physics.footprint import robot_footprint
+
+    w, m = core.weights, core.m
+    inv = np.where(np.isfinite(core.bound), 1.0 / core.bound, 1.0)
+    costs = {}
+    if w["formation"] > 0:
+        if core.robots:
+            f = np.asarray(core.built.formation, dtype=float)
+            z = state[:, :2] - (f - f.mean(axis=0))
+            z = (z - np.add.reduce(z, axis=0) / m).ravel()
+            costs["formation"] = float(np.sqrt(float(z @ z) / m))
+        else:
+            costs["formation"] = float(metrics.disagreement(state))
+    if w["tracking"] > 0:
+        err = metrics.centroid_error if core.robots else metrics.tracking_error
+        costs["tracking"] = float(err(state, desired))
+    if w["effort"] > 0:
+        a = (action * inv).ravel()
+        costs["effort"] = float(a @ a) / m
+    if w["collision"] > 0:
+        scn = core.scenario
+        foot = robot_footprint(robot_params(scn))
+        centre, reach = foot.centre / scn.physics.scale, 2.0 * foot.radius / scn.physics.scale
+        x = state[:, 0] + centre * np.cos(state[:, 2])
+        y = state[:, 1] + centre * np.sin(state[:, 2])
+        d2 = (x[:, None] - x) ** 2 + (y[:, None] - y) ** 2
+        np.fill_diagonal(d2, np.inf)
+        near = d2 < reach * reach
+        costs["collision"] = (
+            0.5 * float((1.0 - np.sqrt(d2[near]) / reach).sum()) if near.any() else 0.0
+        )
+    if w["safety"] > 0:
+        d = (applied - action) * inv
+        costs["safety"] = float(np.hypot(d[:, 0], d[:, 1]).mean())
+    return costs
+
+
+def meeting_robots():
+    """Two robots driving through each other (0.025 m/unit), a third apart."""
+    data = scenario_dict(scenario(FIG04))
+    data["agents"] = {
+        "model": "unicycle",
+        "initial_poses": [[0.0, 0.0, 0.0], [12.0, 0.5, np.pi], [20.0, 30.0, 0.0]],
+        "formation": [[0.0, 0.0], [12.0, 0.5], [20.0, 30.0]],
+    }
+    data.update(name="meet", duration=1.0)
+    data["physics"] = {**data.get("physics", {}), "scale": 0.025}
+    data["checks"] = {"enforce": False}
+    return parse_scenario(data)
+
+
+@pytest.mark.parametrize(
+    ("rel", "mode", "sets"),
+    [
+        (FIG04, "kinematic", {"duration": 0.4}),  # one tick's messages held on every link
+        ("paper/fig05_delay.yaml", "kinematic", {"duration": 0.4}),
+        ("lossy_network.yaml", "kinematic", {"duration": 0.4}),  # links hold different ticks
+        ("paper/fig08_switching.yaml", "kinematic", {"duration": 0.4}),
+        (FIG10, "kinematic", {"duration": 0.4}),  # a reference and a virtual agent
+        (CHAINED, "kinematic", {"duration": 0.4}),
+        ("faults_link_and_robot.yaml", "kinematic", {"duration": 0.4}),
+        (FIG04, "kinematic", {"duration": 0.4, "control_hold": "continuous"}),
+        ("meet", "kinematic", {}),  # footprints overlap on the way
+        (FIG04, "dynamic", {"duration": 0.1, "physics__pose_noise": 0.2}),
+        (FIG04, "dynamic", {"duration": 0.2, "physics__scale": 0.025}),  # the safety filter acts
+    ],
+)
+def test_step_is_the_straightforward_computation_bit_for_bit(rel, mode, sets):
+    """Every observation row, cost and reward of an episode equals the same thing built
+    the long way from the simulation's public state (the true state, Simulation.inbox,
+    poses_to_chained, the measurement noise's own stream) to the last bit, whatever the
+    step's shortcuts (the held messages, the next tick's measurement, buffers, the
+    collision test skipped while robots are apart)."""
+    from coopsim.envs.core import NOISE_STREAM
+    from coopsim.model.chained import poses_to_chained
+
+    env = CoopEnv(meeting_robots() if rel == "meet" else scenario(rel, **sets), mode=mode)
+    core, sim = env.core, env.sim
+    phys = core.scenario.physics
+    noisy = mode == "dynamic" and phys.pose_noise > 0
+    noise = np.random.default_rng(np.random.SeedSequence(5, spawn_key=(NOISE_STREAM,)))
+    sd = np.array([phys.pose_noise, phys.pose_noise, phys.heading_noise])
+
+    def expected(box, age_offset, s):
+        truth = sim.state
+        measured = truth + noise.normal(0.0, sd, size=truth.shape) if noisy else truth
+        chained = poses_to_chained(measured, core.built.offsets) if core.robots else measured
+        qd = core._reference(s)[0] if core.tracking else None
+        return truth, reference_rows(core, measured, chained, s, qd, box, age_offset)
+
+    obs, _ = env.reset(seed=5)
+    np.testing.assert_array_equal(obs, expected(sim.initial_inbox(), 0, 0.0)[1])
+    drive = pattern(env, 60, seed=1) * 2  # some beyond the box: clipped
+    if rel == "meet":
+        drive[:, :2] = [env.action_space.high[0, 0], 0.0]  # head on, full speed
+    if mode == "dynamic" and phys.scale == 0.025:
+        drive *= 4  # mostly at the box's edges: the filter steps in
+    seen = set()
+    for a in drive:
+        obs, reward, terminated, truncated, info = env.step(a)
+        s = sim.controller_time
+        truth, rows = expected(sim.inbox, 1, s)
+        np.testing.assert_array_equal(obs, rows)
+        clipped = np.clip(a, -core.bound, core.bound)
+        pose_d = core._reference(s)[1] if core.tracking and core.robots else None
+        desired = pose_d if core.robots else core._reference(s)[0] if core.tracking else None
+        costs = reference_costs(core, truth, clipped, sim.last_command, desired)
+        assert list(info["costs"]) == list(costs)
+        assert info["costs"] == costs  # floats: equal means the same bits here (no NaN)
+        want = -core.dt * sum(core.weights[t] * c for t, c in costs.items())
+        assert reward == want
+        seen |= {t for t, c in costs.items() if c > 0}
+        if terminated or truncated:
+            break
+    if rel == "meet":
+        assert "collision" in seen
+    if phys.scale == 0.025 and mode == "dynamic":
+        assert "safety" in seen
