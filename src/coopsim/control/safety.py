@@ -104,12 +104,14 @@ _INF = 1e30  # DAQP's infinity
 CLASS_K = ("linear", "cubic")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SafetyQP:
     """The QP of one tick: minimise |x - target|^2 subject to lower <= A x <= upper and
     lb <= x <= ub (x = (u_x, u_y) of each robot in ``robots``, stacked; scenario units/s).
     ``A`` is dense (rows, 2 len(robots)); ``pairs`` is the number of pair rows (the first
-    rows of A; the wheel rows follow, two per robot: left, right)."""
+    rows of A; the wheel rows follow, two per robot: left, right). ``stacked_lower`` and
+    ``stacked_upper`` are the bounds as DAQP takes them, (lb, lower) and (ub, upper) end
+    to end; the four bound fields are views into them."""
 
     robots: np.ndarray
     target: np.ndarray
@@ -119,6 +121,9 @@ class SafetyQP:
     lb: np.ndarray
     ub: np.ndarray
     pairs: int
+    stacked_lower: np.ndarray
+    stacked_upper: np.ndarray
+    walls: bool  # lb, ub are wall bounds (else +-1e30, DAQP's infinity)
 
 
 class SafetyFilter:
@@ -207,6 +212,7 @@ class SafetyFilter:
         else:
             self._dense = None
         self._verlet = None  # the k-d tree path's candidate pairs and where they were found
+        self._eye = {}  # the QP's Hessian (identity) by size, read-only to DAQP
         if self.arena is not None:
             half = 0.5 * self.distance
             a = self.arena
@@ -228,7 +234,8 @@ class SafetyFilter:
             out = cmd.copy()
         else:
             out = self._solve_tick(cmd, tick)
-            change = float(np.sqrt(((out - cmd) ** 2).sum(axis=1)).max())
+            d = out - cmd
+            change = math.sqrt(float((d[:, 0] ** 2 + d[:, 1] ** 2).max()))
             self._changed += 1
             self._max_change = max(self._max_change, change)
         self._filter_time += time.perf_counter() - t0
@@ -275,13 +282,14 @@ class SafetyFilter:
         d2 = dp.real * dp.real + dp.imag * dp.imag
         if d2.size:
             self._min_h = min(self._min_h, float(d2.min()))
-        h = d2 - self.distance**2
+        alpha = self._alpha(d2 - self.distance**2, self.distance**2)
         # dh/dt + alpha(h) at the law's command, >= 0 where the pair constraint holds
-        slack = 2.0 * (dp.conj() * (u[i] - u[j])).real + self._alpha(h, self.distance**2)
+        slack = 2.0 * (dp.conj() * (u[i] - u[j])).real + alpha
         bad_pair = slack < 0.0
         near = d2 <= self.neighbourhood**2  # the candidates reach a little farther
         bad_pair &= near
-        bad = np.abs(cmd @ self._wheels).max(axis=1) > self._wheel_check
+        rim = np.abs(cmd @ self._wheels)  # (m, 2) |r w_L|, |r w_R|
+        bad = np.maximum(rim[:, 0], rim[:, 1]) > self._wheel_check
         if self.arena is not None:
             pw = p.view(float).reshape(self.m, 2)
             uw = u.view(float).reshape(self.m, 2)
@@ -296,7 +304,6 @@ class SafetyFilter:
         # rows. |dh/dt| <= 4 |dp| u_max for any u within the wheel limits, so where
         # alpha(h) exceeds that (with 1 % to spare) the row holds whatever the robots do.
         # (A law beyond its wheel limits may violate such a row: its robot is flagged.)
-        alpha = self._alpha(h, self.distance**2)
         keep = (alpha < (4.04 * self._u_max) * np.sqrt(d2)) & near
         i, j = i[keep], j[keep]
         return _Tick(e, u, i, j, dp[keep], alpha[keep], hi, lo, bad, bad_pair[keep])
@@ -311,12 +318,18 @@ class SafetyFilter:
         skin = 0.5 * self.neighbourhood
         if self._verlet is not None:
             moved = xy - self._verlet[2]
-            if (moved * moved).sum(axis=1).max() <= (0.5 * skin) ** 2:
+            moved *= moved
+            if (moved[:, 0] + moved[:, 1]).max() <= (0.5 * skin) ** 2:
                 return self._verlet[0], self._verlet[1]
         found = cKDTree(xy).query_pairs(self.neighbourhood + skin, output_type="ndarray")
         i, j = found[np.lexsort((found[:, 1], found[:, 0]))].T
         self._verlet = (i, j, xy.copy())
         return i, j
+
+    def _labels(self, tick: _Tick, rows: np.ndarray, free: np.ndarray) -> np.ndarray:
+        """The component labels of the graph of ``rows`` between ``free`` robots."""
+        link = rows & free[tick.i] & free[tick.j]
+        return self._components(tick.i[link], tick.j[link])
 
     def _components(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """A label per robot (m,), the lowest-numbered robot of its connected component of
@@ -347,37 +360,64 @@ class SafetyFilter:
         """The QP over the robots in the mask ``members`` (whole components) with the pair
         rows in the mask ``rows`` that touch them; a pair's other robot is a member or one
         of the ``stopped`` robots, whose u is fixed at 0."""
-        robots = np.flatnonzero(members)
+        robots = members.nonzero()[0]
         na = robots.size
         local = np.full(self.m, -1)
         local[robots] = np.arange(na)
         sel = rows & (members[tick.i] | members[tick.j])
         a, b = local[tick.i[sel]], local[tick.j[sel]]
-        dp = tick.dp[sel]
+        dp2 = 2.0 * tick.dp[sel]
         npairs = a.size
         A = np.zeros((npairs + 2 * na, 2 * na))
+        # A as complex (rows, na): robot k's columns (2k, 2k + 1) are one entry, so a pair
+        # row is 2 dp at its first robot and -2 dp at its second (a stopped robot has no
+        # column: its end of the row is fixed at u = 0)
+        Ac = A.view(complex)
         r = np.arange(npairs)
-        for end, sign in ((a, 2.0), (b, -2.0)):  # the two ends of every row, not a row loop
-            free = end >= 0
-            A[r[free], 2 * end[free]] = sign * dp.real[free]
-            A[r[free], 2 * end[free] + 1] = sign * dp.imag[free]
-        # wheel rows: r w_L,R = scale v1 -/+ half_track v2 with v1 + i l v2 = e^{-i th} u
-        e = tick.e[robots]
-        c, s = e.real, e.imag
-        bl = self._b_over_l
-        left, col = npairs + 2 * np.arange(na), 2 * np.arange(na)
-        A[left, col] = self.scale * c + bl * s
-        A[left, col + 1] = self.scale * s - bl * c
-        A[left + 1, col] = self.scale * c - bl * s
-        A[left + 1, col + 1] = self.scale * s + bl * c
-        lower = np.concatenate((-tick.alpha[sel], np.full(2 * na, -self._wheel_lim)))
-        upper = np.concatenate((np.full(npairs, _INF), np.full(2 * na, self._wheel_lim)))
-        if tick.hi is not None:
-            lb, ub = tick.lo[robots].ravel(), tick.hi[robots].ravel()
+        if (a >= 0).all() and (b >= 0).all():
+            Ac[r, a] = dp2
+            Ac[r, b] = -dp2
         else:
-            lb, ub = np.full(2 * na, -_INF), np.full(2 * na, _INF)
+            for end, coef in ((a, dp2), (b, -dp2)):
+                free = end >= 0
+                Ac[r[free], end[free]] = coef[free]
+        # wheel rows: r w_L,R = scale v1 -/+ half_track v2 with v1 + i l v2 = e^{-i th} u,
+        # i.e. (scale c + bl s, scale s - bl c) and (scale c - bl s, scale s + bl c): as
+        # complex entries scale e +/- bl (-i e), each part rounded as written out
+        e = tick.e[robots]
+        se, je = self.scale * e, self._b_over_l * (-1j * e)
+        wheel = Ac[npairs:].reshape(na, 2, na)  # robot k's left and right rows
+        k = np.arange(na)
+        wheel[k, 0, k] = se + je
+        wheel[k, 1, k] = se - je
+        # the bounds as DAQP takes them: the box on x, then the rows
+        n = 2 * na
+        stacked_lower = np.full(n + npairs + n, -self._wheel_lim)
+        stacked_upper = np.full(n + npairs + n, self._wheel_lim)
+        if tick.hi is not None:
+            stacked_lower[:n] = tick.lo[robots].ravel()
+            stacked_upper[:n] = tick.hi[robots].ravel()
+        else:
+            stacked_lower[:n] = -_INF
+            stacked_upper[:n] = _INF
+        np.negative(tick.alpha[sel], out=stacked_lower[n : n + npairs])
+        stacked_upper[n : n + npairs] = _INF
+        lower, upper = stacked_lower[n:], stacked_upper[n:]
+        lb, ub = stacked_lower[:n], stacked_upper[:n]
         target = tick.u[robots].view(float).copy()
-        return SafetyQP(robots, target, A, lower, upper, lb, ub, npairs)
+        return SafetyQP(
+            robots,
+            target,
+            A,
+            lower,
+            upper,
+            lb,
+            ub,
+            npairs,
+            stacked_lower,
+            stacked_upper,
+            tick.hi is not None,
+        )
 
     def _solve_tick(self, cmd: np.ndarray, tick: _Tick) -> np.ndarray:
         """The QP's solution by lazy rows: solve with the pair rows the law violates, add
@@ -394,11 +434,19 @@ class SafetyFilter:
         todo = tick.flagged.copy()
         todo[i[rows]] = todo[j[rows]] = True
         for round_ in range(MAX_ROUNDS + 1):
-            self._solve_components(tick, u, rows, stopped, solved, todo)
+            # round 0's rows are the violated ones and todo holds both their ends, so its
+            # components are the todo robots themselves
+            self._solve_components(tick, u, rows, stopped, solved, todo, closed=round_ == 0)
             du = u[i] - u[j]
             slack = 2.0 * (tick.dp.conj() * du).real + tick.alpha
-            tol = FEASIBILITY_TOL * (1.0 + 2.0 * np.abs(tick.dp) * np.abs(du) + tick.alpha)
-            new = (slack < -tol) & ~rows & ~(stopped[i] & stopped[j])
+            new = (slack < 0.0) & ~rows  # the tolerance is positive: test those only
+            if stopped.any():
+                new &= ~(stopped[i] & stopped[j])
+            if not new.any():
+                break
+            dp, du, alpha = tick.dp[new], du[new], tick.alpha[new]
+            tol = FEASIBILITY_TOL * (1.0 + 2.0 * np.abs(dp) * np.abs(du) + alpha)
+            new[new] = slack[new] < -tol
             if not new.any():
                 break
             if round_ == MAX_ROUNDS - 1:
@@ -408,52 +456,66 @@ class SafetyFilter:
             todo[i[new]] = todo[j[new]] = True
         self._rounds = max(self._rounds, round_ + 1)
         out = cmd.copy()
-        w = tick.e[solved].conj() * u[solved]
-        out[solved, 0] = w.real
-        out[solved, 1] = w.imag / self.projection
+        done = solved.nonzero()[0]
+        w = tick.e[done].conj() * u[done]
+        out[done, 0] = w.real
+        out[done, 1] = w.imag / self.projection
         # The solver meets the wheel rows to ~1e-9: scale a solution that is over by that
         # much back inside, so that the drive never clamps (nor counts as saturated) a
         # command that only rounding put beyond the limit.
-        peak = np.abs(out[solved] @ self._wheels).max(axis=1)
+        rim = np.abs(out[done] @ self._wheels)
+        peak = np.maximum(rim[:, 0], rim[:, 1])
         over = peak > self._wheel_inside
         if over.any():
-            out[np.flatnonzero(solved)[over]] *= (self._wheel_inside / peak[over])[:, None]
+            out[done[over]] *= (self._wheel_inside / peak[over])[:, None]
         if stopped.any():
             out[stopped] = 0.0
             self._fallbacks += 1
             self._stopped += int(stopped.sum())
         return out
 
-    def _solve_components(self, tick, u, rows, stopped, solved, todo) -> None:
+    def _solve_components(self, tick, u, rows, stopped, solved, todo, closed=False) -> None:
         """Solve, in place in ``u``, the components (over ``rows`` between free robots)
         that hold a ``todo`` robot: in batches of whole components of about
         QP_BATCH_ROBOTS robots (a loop over batches, not robots: DAQP's cost grows faster
         than linearly with the active rows, so one block-diagonal QP of many small
         components costs more than its blocks solved apart). The robots of a component
-        without a solution are stopped."""
+        without a solution are stopped. ``closed``: every row's two ends are todo robots
+        (and none is stopped), so those components are the todo robots and their labels
+        are needed only to cut batches or to find a failing component."""
         free = ~stopped
-        link = rows & free[tick.i] & free[tick.j]
-        labels = self._components(tick.i[link], tick.j[link])
-        hit = np.zeros(self.m, dtype=bool)
-        hit[labels[todo & free]] = True
-        act = np.flatnonzero(hit[labels] & free)
+        labels = None
+        if closed:
+            active = todo.copy()
+        else:
+            labels = self._labels(tick, rows, free)
+            hit = np.zeros(self.m, dtype=bool)
+            hit[labels[todo & free]] = True
+            active = hit[labels] & free
+        act = active.nonzero()[0]
         if act.size == 0:
             return
-        lab = labels[act]  # np.unique(lab, return_inverse, return_counts) by counting:
-        per_label = np.bincount(lab, minlength=self.m)  # labels are robots, 0..m-1
-        comps = np.flatnonzero(per_label)
-        counts = per_label[comps]
-        inverse = (np.cumsum(per_label > 0) - 1)[lab]
-        batch_of_comp = (np.cumsum(counts) - 1) // QP_BATCH_ROBOTS
-        batch = np.full(self.m, -1)
-        batch[act] = batch_of_comp[inverse]
-        for b in np.unique(batch_of_comp):
-            members = batch == b
+        if act.size <= QP_BATCH_ROBOTS:  # the common case: one QP
+            batches = (active,)
+        else:  # whole components, in order, cut into batches of about QP_BATCH_ROBOTS
+            if labels is None:
+                labels = self._labels(tick, rows, free)
+            lab = labels[act]  # np.unique(lab, return_inverse, return_counts) by counting:
+            per_label = np.bincount(lab, minlength=self.m)  # labels are robots, 0..m-1
+            counts = per_label[per_label > 0]
+            inverse = (np.cumsum(per_label > 0) - 1)[lab]
+            batch_of_comp = (np.cumsum(counts) - 1) // QP_BATCH_ROBOTS
+            batch = np.full(self.m, -1)
+            batch[act] = batch_of_comp[inverse]
+            batches = (batch == b for b in np.unique(batch_of_comp))
+        for members in batches:
             x = self._solve(self._build(tick, members, rows, stopped))
             if x is not None:
                 u[members], solved[members] = x.view(complex), True
                 continue
-            labels_b = comps[batch_of_comp == b]
+            if labels is None:
+                labels = self._labels(tick, rows, free)
+            labels_b = np.unique(labels[members])
             for label in labels_b:  # which component fails (rare: a loop over components)
                 part = (labels == label) & free
                 x = (
@@ -470,14 +532,17 @@ class SafetyFilter:
         """DAQP on ``qp`` (cold: its primal warm start cost more than it saved in
         benchmarks/bench_qp.py); the solution, or None if it failed or violates a row."""
         n = qp.target.size
+        eye = self._eye.get(n)
+        if eye is None:
+            eye = self._eye[n] = np.eye(n)
         t0 = time.perf_counter()
         x, _, flag, _ = daqp.solve(
-            np.eye(n),
+            eye,
             -qp.target,
             qp.A,
-            np.concatenate((qp.ub, qp.upper)),
-            np.concatenate((qp.lb, qp.lower)),
-            np.zeros(n + qp.lower.size, dtype=np.int32),
+            qp.stacked_upper,
+            qp.stacked_lower,
+            np.zeros(qp.stacked_lower.size, dtype=np.int32),
         )
         self._solve_time += time.perf_counter() - t0
         self._solves += 1
@@ -549,10 +614,12 @@ def _violation(qp: SafetyQP, x: np.ndarray) -> float:
     ax = qp.A @ x
     scale = 1.0 + np.abs(qp.A).sum(axis=1) * (1.0 + np.abs(x).max())
     tol = FEASIBILITY_TOL * scale
-    over = np.maximum(qp.lower - ax, ax - qp.upper) - tol
+    over = float((np.maximum(qp.lower - ax, ax - qp.upper) - tol).max(initial=-1.0))
+    if not qp.walls:  # no box: x is finite (checked) and the bounds are +-1e30
+        return max(over, 0.0)
     tolx = FEASIBILITY_TOL * (1.0 + np.abs(x))
     box = np.maximum(qp.lb - x, x - qp.ub) - tolx
-    return float(max(over.max(initial=-1.0), box.max(initial=-1.0), 0.0))
+    return max(over, float(box.max(initial=-1.0)), 0.0)
 
 
 def _finite(value) -> bool:

@@ -51,7 +51,13 @@ class Clock:
         return self._count(self._rate.copy(), active)
 
     def _count(self, lam: np.ndarray, active: np.ndarray | None) -> np.ndarray:
-        on = np.ones(self.B, dtype=bool) if active is None else active
+        if active is None or active.all():  # the same sums, in fewer operations
+            self._ticks += 1
+            self._sum += lam
+            self._slowed += lam < 1.0
+            np.minimum(self._min, lam, out=self._min)
+            return lam
+        on = active
         self._ticks += on
         self._sum += np.where(on, lam, 0.0)
         self._slowed += on & (lam < 1.0)
@@ -116,8 +122,11 @@ class Governor(Clock):
     def rate(self, cmd: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
         w = cmd @ self._ikt  # (B, m, 2) wheel-rate targets
         peak = np.abs(w).max(axis=(1, 2))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lam = np.where(peak * self._rate <= self._cap, self._rate, self._cap / peak)
+        # (the floor on peak changes no chosen value: where peak is that small the rate
+        # wins; it keeps the unchosen branch from dividing by zero)
+        lam = np.where(
+            peak * self._rate <= self._cap, self._rate, self._cap / np.maximum(peak, 1e-300)
+        )
         if self._accel_on and self._prev is not None:
             lam = self._accel(w, lam)
         lam = np.maximum(lam, self._floor)
