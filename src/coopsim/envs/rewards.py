@@ -102,7 +102,15 @@ class Reward:
         rates = [t for t in TERMS if t != "termination" and self.weights[t] > 0]
         self._weighted = [(t, self.weights[t], getattr(self, f"_{t}")) for t in rates]
         self.needs_applied = self.weights["safety"] > 0  # the safety term reads it
-        self._inv = np.where(np.isfinite(a_max), 1.0 / a_max, 1.0)
+        m = self.m = built.m
+        # Per step numpy calls on arrays of one shape, written in place: a broadcast
+        # operand or a strided one costs twice a plain call at these sizes. (m, 2) 1 / a_max,
+        # buffers for the formation's deviations and the scaled action (flat views for
+        # their dots), m in a (2,) array for the mean
+        self._inv = np.tile(np.where(np.isfinite(a_max), 1.0 / a_max, 1.0), (m, 1))
+        self._z, self._e = np.empty((m, 2)), np.empty((m, 2))
+        self._z_flat, self._e_flat = self._z.reshape(-1), self._e.reshape(-1)
+        self._m2 = np.full(2, float(m))
         if self.robots:
             f = np.asarray(built.formation, dtype=float)
             self._offsets = f - f.mean(axis=0)
@@ -119,15 +127,19 @@ class Reward:
             self._reach_of_move = 2.0 + abs(self._centre)
             self._seen: np.ndarray | None = None  # poses at the last pairwise test
             self._clear = -np.inf  # the closest pair's clearance then (scenario units)
+            self._d = np.empty((m, 3))  # the pose change since then
+            self._d_flat = self._d.reshape(-1)
 
     def _formation(self, state, desired, action, applied) -> float:
         if not self.robots:
             return float(metrics.disagreement(state))
-        # metrics.formation_error in fewer operations: the RMS of z - mean(z)
-        z = state[:, :2] - self._offsets
-        z -= np.add.reduce(z, axis=0) / len(z)
-        z = z.ravel()
-        return math.sqrt(float(z @ z) / len(self._offsets))
+        # metrics.formation_error in fewer operations: the RMS of z - mean(z), z written
+        # in place; mean over rows in order (axis 0), then one dot of the (m, 2) rows
+        z = np.subtract(state[:, :2], self._offsets, out=self._z)
+        mean = np.add.reduce(z, axis=0)
+        z -= np.divide(mean, self._m2, out=mean)
+        zf = self._z_flat
+        return math.sqrt(float(np.dot(zf, zf)) / self.m)
 
     def _tracking(self, state, desired, action, applied) -> float:
         if self.robots:
@@ -135,14 +147,17 @@ class Reward:
         return float(metrics.tracking_error(state, desired))
 
     def _effort(self, state, desired, action, applied) -> float:
-        a = (action * self._inv).ravel()
-        return float(a @ a) / len(action)
+        np.multiply(action, self._inv, out=self._e)
+        ef = self._e_flat
+        return float(np.dot(ef, ef)) / self.m
 
     def _collision(self, state, desired, action, applied) -> float:
         # No pair can overlap while no footprint centre has moved half the clearance the
         # closest pair had at the last pairwise test: 0 without the pairs (the usual case).
         if self._clear > 0.0:
-            moved = self._reach_of_move * np.abs(state - self._seen).max()
+            d = np.subtract(state, self._seen, out=self._d)
+            np.abs(d, out=d)
+            moved = self._reach_of_move * np.maximum.reduce(self._d_flat)
             if 2.0 * moved < self._clear:  # NaN fails: the pairwise test decides
                 return 0.0
         # every pair (twice) by broadcasting squared distances, cheaper than gathering the
