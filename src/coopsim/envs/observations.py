@@ -178,7 +178,6 @@ class Observer:
         for name, size in sizes.items():
             part[name] = slice(at, at + size)
             at += size
-        self._part = part
         flat = self._flat = np.zeros(at)
         if robots:
             flat[part["offset"]] = np.asarray(formation, dtype=float).ravel()
@@ -189,6 +188,10 @@ class Observer:
         self._xy, self._th = self._pose[:2], self._pose[2:].reshape(-1)
         self._chained = flat[part["chained"]].reshape(n, m)
         self._to_chained = None if offsets is None else Transform58(offsets)
+        self._time = part["time"].start  # scalars and the held messages by position
+        self._desired = flat[part["desired"]]
+        self._held = flat[part["held"]].reshape(offset + m, n_message)
+        self._held_age = part["held_age"].start
         zero = part["zero"].start
         rows = np.arange(m)[:, None]
         index = np.empty((m, lay.dim), dtype=np.int64)
@@ -256,24 +259,23 @@ class Observer:
         """:meth:`observe` where every link holds messages of one tick: ``held`` (n_nodes, c)
         those messages, ``age`` their age in ticks (``age_offset`` included). Only after an
         :meth:`observe` of the same (fixed) graph, whose weights and masks it keeps."""
-        flat, part = self._flat, self._part
+        flat = self._flat
         self._write_own(pose, chained, time, desired)
-        flat[part["held"]] = held.ravel()
-        flat[part["held_age"]] = age * self.dt
+        self._held[...] = held
+        flat[self._held_age] = age * self.dt
         return flat[self._index_held]
 
     def _write_own(self, pose, chained, time, desired) -> None:
         """The agents' own parts of the flat vector: pose, chained state, clock, q^d."""
-        flat, part = self._flat, self._part
         if pose is not None:
             self._pose[...] = pose.T
             if chained is None:
                 self._to_chained(self._chained, self._xy, self._th)
         if chained is not None:
             self._chained[...] = chained.T
-        flat[part["time"]] = time
+        self._flat[self._time] = time
         if desired is not None:
-            flat[part["desired"]] = desired
+            self._desired[...] = desired
 
     def relative(self, rows: np.ndarray) -> np.ndarray:
         """(..., m, c) r_j = sum over j's slots of weight (own - message): the relative
