@@ -332,6 +332,34 @@ def test_baseline_episode_is_the_scenario_with_one_more_step_of_delay(rel):
     np.testing.assert_allclose(got, ref.arrays["state"], rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize(
+    ("rel", "mode", "sets"),
+    [
+        ("lossy_network.yaml", "kinematic", {"duration": 0.5}),
+        ("faults_link_and_robot.yaml", "kinematic", {"duration": 16}),  # sensor noise, leave
+        (FIG04, "dynamic", {"duration": 0.2, "physics__pose_noise": 0.2}),
+    ],
+)
+def test_measuring_the_next_tick_early_changes_nothing(rel, mode, sets):
+    """Simulation.measure takes the next tick's measurement once, early (the env observes
+    through it): a run that asks for it every tick is the run that does not, with the same
+    random draws and the faults applied at the same ticks, and each tick acts on it."""
+    scn = scenario(rel, **sets)
+    asked, plain = Simulation(scn, mode=mode), Simulation(scn, mode=mode)
+    while not plain.done:
+        y, q = asked.measure()
+        again = asked.measure()
+        assert again[0].base is y.base and again[1].base is q.base  # once per tick
+        asked.step()
+        plain.step()
+        np.testing.assert_array_equal(asked._loop.sensed.y[0], y)  # what the tick used
+        np.testing.assert_array_equal(asked._loop.sensed.q[0], q)
+    assert asked.measure() is None  # the run is over
+    np.testing.assert_array_equal(asked.result().arrays["state"], plain.result().arrays["state"])
+    np.testing.assert_array_equal(asked.result().arrays["u"], plain.result().arrays["u"])
+    assert Simulation(scenario(FIG04, control_hold="continuous")).measure() is None
+
+
 def test_law_command_advances_nothing():
     """Simulation.law_command draws no random number and moves no clock: a run that asks
     for it every tick is the run that does not, on a lossy, jittery channel."""

@@ -136,6 +136,7 @@ class Simulation:
         self._outcome: Outcome | None = None
         self._wall = 0.0
         self._held_ok = self._fixed_without_faults()
+        self._measures = type(self._loop) is Loop  # a tick that starts with Loop.measure
 
     def _fixed_without_faults(self) -> bool:
         """Whether the run's comms are the discrete loop's Network over a fixed graph
@@ -241,6 +242,17 @@ class Simulation:
         if not self._held_ok or loop.last is None:
             return None
         return loop.network.held(loop.k - 1)
+
+    def measure(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(y (m, d), q (m, n)): the measurement the next tick acts on and its chained
+        state, taken now (``Loop.measure``: the tick reuses them, so reading them between
+        ticks adds no work; coopsim.envs observes through it). Views of the loop's arrays:
+        read them, do not write them, before the next tick. None once the run is over, and
+        on a continuous-hold run (it measures inside its integration step)."""
+        if self._outcome is not None or not self._measures:
+            return None
+        y, q = self._loop.measure()
+        return y[0], q[0]
 
     def initial_inbox(self) -> dict[str, np.ndarray]:
         """What each link holds before the first tick, by the comms layer's convention that

@@ -114,7 +114,12 @@ class EnvCore:
         self._noise = np.array([phys.pose_noise, phys.pose_noise, phys.heading_noise])
         self._noisy = noisy
         self._clip = bool(np.isfinite(self.bound).all())
-        self._low = -self.bound
+        # without measurement noise or faults the loop measures the true state (bit for
+        # bit): the observation reads it and its chained state, those of the next tick
+        # (Simulation.measure)
+        self._ahead = not noisy and built.faults is None
+        self._shape = (self.m, 2)
+        self._high = np.tile(self.bound, (self.m, 1))  # (m, 2): no broadcasting per step
         self._table = built.reference_table
         self._started = False
         self._over: str | None = None
@@ -145,11 +150,19 @@ class EnvCore:
         sim = self.sim
         sim.step(a)
         out = sim.outcome
-        truth = sim.state
-        if out is not None and not np.isfinite(truth).all():  # the last good state
-            truth = sim.trajectory()["state"][-1]
         s = sim.controller_time
-        obs = self._observe(truth, None, 1, s)
+        if out is None:  # the plant's own arrays: read now, replaced (not written) by a step
+            ahead = sim.measure() if self._ahead else None
+            if ahead is None:
+                truth, chained = sim.plant.true_state()[0], None
+            else:  # the true state, measured by the loop, and its chained state
+                truth, chained = ahead
+            obs = self._observe(truth, None, 1, s, chained)
+        else:
+            truth = sim.state
+            if not np.isfinite(truth).all():  # the last good state
+                truth = sim.trajectory()["state"][-1]
+            obs = self._observe(truth, None, 1, s)
         w = self.reward
         diverged = out is not None and out.status == "diverged"
         costs, reward = w.step(
@@ -181,41 +194,53 @@ class EnvCore:
 
     def check_action(self, action) -> np.ndarray:
         """``action`` as a finite (m, 2) float array clipped to the action box, or a
-        ConfigError saying what was expected."""
-        what = (
-            "one (v1 [scenario units/s], v2 [rad/s]) per robot"
-            if self.robots
-            else "one (u1, u2) per chained agent"
-        )
+        ConfigError saying what was expected. An action inside the box (each |value| at
+        most its bound, which NaN and inf are not) is returned as it is: one comparison."""
         try:
             a = np.asarray(action, dtype=float)
         except (TypeError, ValueError):
             raise ConfigError(
-                "action", f"expected an array of numbers of shape ({self.m}, 2): {what}"
+                "action", f"expected an array of numbers of shape ({self.m}, 2): {self._what()}"
             ) from None
-        if a.shape != (self.m, 2):
-            raise ConfigError("action", f"has shape {a.shape}; expected ({self.m}, 2): {what}")
+        if a.shape != self._shape:
+            raise ConfigError(
+                "action", f"has shape {a.shape}; expected ({self.m}, 2): {self._what()}"
+            )
+        if self._clip and np.count_nonzero(np.less_equal(np.abs(a), self._high)) == a.size:
+            return a
         finite = np.isfinite(a)
-        if not finite.all():
-            j = int(np.argwhere(~finite)[0, 0])
+        if np.count_nonzero(finite) < a.size:
+            j = int(np.flatnonzero(~finite)[0]) // 2
             raise ConfigError(
                 "action",
                 f"{self.agents[j]}'s command {a[j].tolist()} is not finite; "
                 "every value must be a finite number",
             )
         if self._clip:  # np.clip's checks cost more than the two ufuncs
-            a = np.minimum(np.maximum(a, self._low), self.bound)
+            a = np.minimum(np.maximum(a, -self._high), self._high)
         return a
+
+    def _what(self) -> str:
+        """What an action holds, for the errors."""
+        if self.robots:
+            return "one (v1 [scenario units/s], v2 [rad/s]) per robot"
+        return "one (u1, u2) per chained agent"
 
     # -- what the agents see ------------------------------------------------------------
 
     def _observe(
-        self, truth: np.ndarray, inbox: dict | None, age_offset: int, s: float
+        self,
+        truth: np.ndarray,
+        inbox: dict | None,
+        age_offset: int,
+        s: float,
+        chained: np.ndarray | None = None,
     ) -> np.ndarray:
         """The (m, dim) observation of ``truth`` (measured: with noise where the scenario
         has it) and ``inbox`` (None: what the links hold now, ``Simulation.held_messages``
-        where it has them, else ``Simulation.inbox``) at controller time s; keeps the
-        measurement (``_measured``) and the reference the costs compare with
+        where it has them, else ``Simulation.inbox``) at controller time s; ``chained``
+        the measurement's chained state where the loop has it (None: transformed here);
+        keeps the measurement (``_measured``) and the reference the costs compare with
         (``_desired``)."""
         measured = truth
         if self._noisy:
@@ -225,7 +250,9 @@ class EnvCore:
         if self.tracking:
             qd, pose_d = self._reference(s)
             self._desired = pose_d if self.robots else qd
-        pose, chained = (measured, None) if self.robots else (None, measured)
+        pose = measured if self.robots else None
+        if chained is None and not self.robots:
+            chained = measured
         held = None if inbox is not None else self.sim.held_messages()
         if held is not None:
             return self.observer.observe_held(

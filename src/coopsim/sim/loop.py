@@ -196,6 +196,7 @@ class Loop:
         self.causes: dict[int, tuple[float, str, int | None]] = {}  # run -> (t, cause, robot)
         self.last = None  # (r, graph index, ages) delivered by the comms at the last tick
         self.sensed: Sensed | None = None  # what this tick's sense() delivered
+        self._measured: tuple | None = None  # (k, y, q) of this tick's measure()
         self._ones = np.ones(self.B)
         self._ones.setflags(write=False)
         self._none = np.zeros(self.B, dtype=bool)
@@ -226,17 +227,31 @@ class Loop:
             return self.k >= self._steps
         return self.s >= self.duration * (1 - 1e-12)
 
+    def measure(self) -> tuple[np.ndarray, np.ndarray]:
+        """Phases 1-2 of this tick (the faults due at it first), once: the measurement y
+        (B, m, d) and its chained state q (B, m, n). :meth:`sense` goes on from them, so a
+        caller that reads them between ticks (coopsim.envs, observing the state the next
+        tick acts on) moves that work earlier and adds none. The loop's own arrays: read
+        them, do not write them. Runs under the caller's floating-point error state."""
+        got = self._measured
+        if got is not None and got[0] == self.k:
+            return got[1], got[2]
+        k = self.k
+        if k >= self._fault_tick:
+            self._apply_faults(k)
+        y = self.plant.state()
+        q = self.agents.to_chained(y)
+        self._measured = (k, y, q)
+        return y, q
+
     def sense(self) -> Sensed:
         """Phases 1-4 of this tick (measure, transform, broadcast, comms), once: what the
         controller (or a policy) acts on. :meth:`act` does the rest; :meth:`step` both."""
         if self.sensed is not None and self.sensed.k == self.k:
             return self.sensed
         k, s, ctl = self.k, self.s, self.controller
-        if k >= self._fault_tick:
-            self._apply_faults(k)
         with np.errstate(all="ignore"):  # an ended run's numbers may be anything
-            y = self.plant.state()
-            q = self.agents.to_chained(y)
+            y, q = self.measure()
             msg = ctl.message(s, q)
             if k == 0:
                 msg = check_output("message", msg, (self.B, self.m, self.n_msg))
