@@ -83,13 +83,20 @@ def _centred(offsets) -> np.ndarray:
 def _formation_error(r: np.ndarray, centred: np.ndarray) -> np.ndarray:
     """formation_error without faults, of positions r (..., m, 2), the offsets centred
     (:func:`_centred`: once for a whole record, not per block)."""
-    rt = _cols(r)  # (m, 2, ...)
+    return _formation_error_t(_cols(r), centred, r.shape)
+
+
+def _formation_error_t(rt: np.ndarray, centred: np.ndarray, shape: tuple) -> np.ndarray:
+    """:func:`_formation_error` of rt = _cols(r) (m, 2, ...), which it overwrites; ``shape``
+    is r's."""
     dev = np.subtract(rt, _mean0(rt), out=rt)
-    dev -= _cols(centred, like=r)
+    dev -= np.moveaxis(np.broadcast_to(centred, shape), (-2, -1), (0, 1))
     with np.errstate(over="ignore"):  # a run gone beyond ~1e154 units: inf, not a warning
         np.square(dev, out=dev)
-        sq = np.moveaxis(dev[:, 0] + dev[:, 1], 0, -1).copy()  # (..., m): numpy's order
-        return np.sqrt(sq.mean(axis=-1))  # of a mean over a contiguous axis (pairwise)
+        sq = np.add(dev[:, 0], dev[:, 1], out=dev[:, 0])  # (m, ...)
+        if sq.shape[0] < 8:  # numpy's mean over a contiguous axis of < 8 adds in order:
+            return np.sqrt(_mean0(sq))  # robot by robot, as _mean0 (no transposed copy)
+        return np.sqrt(np.moveaxis(sq, 0, -1).copy().mean(axis=-1))  # pairwise beyond
 
 
 def heading_spread(poses: np.ndarray, working=None) -> np.ndarray:
@@ -178,12 +185,14 @@ def _series(arrays, offsets, centred, c, qd, desired_pose, w) -> dict:
     out = {"disagreement": disagreement(q, w) if qt is None else _disagreement(qt)}
     if offsets is not None:
         poses = arrays["state"]
-        out["formation_error"] = (
-            formation_error(poses, offsets, w)
-            if centred is None
-            else _formation_error(poses[..., :2], centred)
-        )
-        out["heading_spread"] = heading_spread(poses, w)
+        if centred is None:
+            out["formation_error"] = formation_error(poses, offsets, w)
+            out["heading_spread"] = heading_spread(poses, w)
+        else:  # one transposed copy of the poses for both
+            st = _cols(poses)  # (m, 3, ...)
+            spread = st[:, 2].max(axis=0) - st[:, 2].min(axis=0)
+            out["formation_error"] = _formation_error_t(st[:, :2], centred, poses[..., :2].shape)
+            out["heading_spread"] = spread
         if desired_pose is not None:
             out["centroid_error"] = centroid_error(poses, desired_pose, w)
             out["heading_error"] = heading_error(poses, desired_pose, w)
