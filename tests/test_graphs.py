@@ -242,3 +242,30 @@ def test_empty_graph_and_single_node():
     one = Digraph.from_edges(1, [])
     assert one.has_spanning_tree() and one.lambda2() == 0.0
     np.testing.assert_allclose(one.left_eigenvector(), [1.0])
+
+
+@pytest.mark.parametrize("family", ["path", "cycle", "complete", "star"])
+@pytest.mark.parametrize("directed", [None, False, True])
+def test_a_named_family_is_memoised_by_every_parameter(family, directed):
+    from coopsim.build import agent_graph
+    from coopsim.config import GraphSpec
+
+    def spec(**kw):
+        return GraphSpec(family=family, directed=directed, **kw)
+
+    def direct(m, w, center=1):
+        d = bool(directed)
+        if family == "path":
+            return Digraph.path(m, d, w)
+        if family == "cycle":
+            return Digraph.cycle(m, d, w)
+        if family == "complete":
+            return Digraph.complete(m, w)
+        return Digraph.star(m, center - 1, d, w)
+
+    for m, w, center in [(4, 1.0, 1), (4, 2.5, 1), (5, 1.0, 1), (5, 1.0, 3)]:
+        kw = {"weights": w} | ({"center": center} if family == "star" else {})
+        g = agent_graph(spec(**kw), m, "graph")
+        assert g == direct(m, w, center)
+        assert np.array_equal(g.edges, direct(m, w, center).edges)
+        assert agent_graph(spec(**kw), m, "graph") is g  # the same immutable graph again

@@ -7,6 +7,7 @@ controller needs. Nothing here simulates; :mod:`coopsim.runner` does.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,16 +106,11 @@ def agent_graph(spec: GraphSpec, m: int, where: str) -> Digraph:
     w = spec.weights
     if spec.family != "edges" and isinstance(w, list):
         raise ConfigError(f"{where}.weights", "a named family takes a single weight", value=w)
-    if spec.family == "path":
-        return Digraph.path(m, directed, w)
-    if spec.family == "cycle":
-        return Digraph.cycle(m, directed, w)
-    if spec.family == "complete":
-        return Digraph.complete(m, w)
-    if spec.family == "star":
-        if not 1 <= spec.center <= m:
-            raise ConfigError(f"{where}.center", f"must be a robot 1..{m}", value=spec.center)
-        return Digraph.star(m, spec.center - 1, directed, w)
+    if spec.family == "star" and not 1 <= spec.center <= m:
+        raise ConfigError(f"{where}.center", f"must be a robot 1..{m}", value=spec.center)
+    if spec.family != "edges":
+        center = spec.center if spec.family == "star" else None
+        return _family_graph(spec.family, m, directed, float(w), center)
     edges = []
     for i, (a, b) in enumerate(spec.edges):
         for node in (a, b):
@@ -160,6 +156,19 @@ def agent_graph(spec: GraphSpec, m: int, where: str) -> Digraph:
         edges = edges + rev
         w = ws + rev_w if isinstance(w, list) else w
     return Digraph.from_edges(m, edges, w, field=f"{where}.edges")
+
+
+@functools.lru_cache(maxsize=256)
+def _family_graph(family: str, m: int, directed: bool, w: float, center: int | None) -> Digraph:
+    """A named family's graph, memoised by its parameters: a sweep's runs share it (a
+    Digraph is immutable), and building one checks it twice (~40 us)."""
+    if family == "path":
+        return Digraph.path(m, directed, w)
+    if family == "cycle":
+        return Digraph.cycle(m, directed, w)
+    if family == "complete":
+        return Digraph.complete(m, w)
+    return Digraph.star(m, center - 1, directed, w)
 
 
 def virtual_targets(scn: Scenario) -> list[int] | None:
