@@ -4,7 +4,9 @@ the kinematic/dynamic pair of ``coopsim compare``; both through
 
 from __future__ import annotations
 
+import gc
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from coopsim.build import Built, build
@@ -62,6 +64,25 @@ def run_batch(
     result is what ``run_scenario`` would give for that scenario alone (its arrays equal
     to it, bit for bit, or within 1e-12 where a reduction order differs). A Ctrl-C ends
     the batch in progress (its runs read as interrupted) and starts no other."""
+    with _no_cyclic_gc():
+        return _run_batch(scenarios, mode, batch, check)
+
+
+@contextmanager
+def _no_cyclic_gc():
+    """Python's cyclic collector off within the block (restored after): a batch makes
+    many small objects that all live on (summaries, reports, results), which set off
+    full collections that free nothing (a 1024-run batch: one of 45-125 ms)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+def _run_batch(scenarios, mode, batch, check) -> list[Result | CoopsimError]:
     from coopsim.batch import grouped_parts, groups
 
     out: list[Result | CoopsimError | None] = [None] * len(scenarios)
