@@ -33,6 +33,7 @@ measurement noise, which is far larger than rounding.
 
 from __future__ import annotations
 
+import sys
 from functools import cached_property, lru_cache
 from typing import NamedTuple
 
@@ -559,7 +560,7 @@ def _horizons(built, out: dict) -> None:
     scn, c = built.scenario, built.scenario.controller
     rate = (built.n - 2) * c.gamma
     size = max(1.0, float(np.abs(built.initial).max()) * 4)
-    horizon = float(np.log(1 / (np.finfo(float).eps * size)) / rate)
+    horizon = float(np.log(1 / (sys.float_info.epsilon * size)) / rate)  # np.finfo: ~25 us
     out["sigma_horizon_s"] = horizon
     if scn.duration > horizon:
         out["notes"].append(
