@@ -38,8 +38,8 @@ LEAN = {"effort": 0.0, "collision": 0.0}  # the ``min`` column: formation alone
 
 
 def grid_scenario(m: int = 50, spacing: float = 10.0, seconds: float = 10.0):
-    """m robots on a grid ``spacing`` units apart (0.25 m at physics.scale 0.025: no
-    overlap), the formation the grid itself, fig04's law on a path graph."""
+    """m robots on a grid ``spacing`` units apart (4 m at fig04's physics.scale, 0.4 m
+    per unit: far apart), the formation the grid itself, fig04's law on a path graph."""
     data = scenario_dict(load_scenario(FIG04))
     cols = 10
     k = np.arange(m)
