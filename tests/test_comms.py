@@ -148,3 +148,19 @@ def test_proximity_graph_is_symmetric_and_follows_positions():
     pos[2, 0] = 3.0
     _, es = topo.at(1, pos)
     assert es.laplacian[2, 2] == 1.0 and es.laplacian[1, 1] == 2.0
+
+
+def test_a_batchs_streams_are_each_seeds_children_made_on_first_use():
+    from coopsim.batch import Streams
+
+    seeds = [3, 7, 3]
+    for which in (0, 1):
+        streams = Streams(seeds, which)
+        assert len(streams) == 3 and not streams._made
+        for b, seed in enumerate(seeds):
+            child = np.random.SeedSequence(seed).spawn(2)[which]
+            want = np.random.default_rng(child).random(5)
+            assert np.array_equal(streams[b].random(5), want)
+        assert streams[-1] is streams[2] and streams[0] is not streams[2]
+        with pytest.raises(IndexError):
+            streams[3]

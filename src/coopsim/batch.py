@@ -15,6 +15,7 @@ act on its own rows only (coopsim.sim.faults).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -155,9 +156,7 @@ def grouped_parts(
     if hold == "continuous":
         continuous.check_continuous(builts, mode)
     seeds = [b.scenario.seed for b in builts] if seeds is None else list(seeds)
-    streams = [np.random.SeedSequence(s).spawn(2) for s in seeds]
-    comms_rngs = [np.random.default_rng(c) for c, _ in streams]
-    plant_rngs = [np.random.default_rng(p) for _, p in streams]
+    comms_rngs, plant_rngs = Streams(seeds, 0), Streams(seeds, 1)
     plant, agents = _plant(builts, mode, plant_rngs)
     if controller is not None:
         if B != 1:
@@ -165,7 +164,10 @@ def grouped_parts(
         ctl = controller
     else:
         ctl = controller_of(builts, continuous=hold == "continuous")
-    network = (continuous.streams_of if hold == "continuous" else network_of)(builts, comms_rngs)
+    if hold == "continuous":
+        network = continuous.streams_of(builts, list(comms_rngs))
+    else:
+        network = network_of(builts, comms_rngs)
     plans = [b.faults for b in builts]
     faults = None if hold == "continuous" else schedule_of(plans, network.links)
     return Parts(
@@ -181,6 +183,30 @@ def grouped_parts(
         hold=hold,
         faults=faults,
     )
+
+
+class Streams(Sequence):
+    """One random generator per run, each made when first asked for: run b's stream
+    ``which`` (0: comms jitter and loss, 1: pose noise) is child ``which`` of
+    SeedSequence(seeds[b]), as in a run of its own. Most runs draw nothing (no jitter,
+    loss or noise), and making the two generators cost ~25 us a run."""
+
+    def __init__(self, seeds: list[int], which: int):
+        self._seeds, self._which = list(seeds), which
+        self._made: dict[int, np.random.Generator] = {}
+
+    def __len__(self) -> int:
+        return len(self._seeds)
+
+    def __getitem__(self, b: int) -> np.random.Generator:
+        if not -len(self._seeds) <= b < len(self._seeds):
+            raise IndexError(b)
+        b %= len(self._seeds)
+        rng = self._made.get(b)
+        if rng is None:
+            child = np.random.SeedSequence(self._seeds[b]).spawn(2)[self._which]
+            rng = self._made[b] = np.random.default_rng(child)
+        return rng
 
 
 def _plant(builts: list[Built], mode: str, rngs) -> tuple[Plant, object]:
@@ -205,4 +231,4 @@ def _plant(builts: list[Built], mode: str, rngs) -> tuple[Plant, object]:
         return SingleRunPlant(dynamic_plant(first, rngs[0])), agents
     from coopsim.physics.batch import BatchDynamicPlant
 
-    return BatchDynamicPlant(builts, rngs), agents
+    return BatchDynamicPlant(builts, list(rngs)), agents

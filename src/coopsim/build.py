@@ -8,6 +8,7 @@ controller needs. Nothing here simulates; :mod:`coopsim.runner` does.
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -263,7 +264,7 @@ def network_of(built: Built | list[Built], rng) -> Network:
     """The comms layer of one run (``rng`` a Generator) or of a batch (lists of Builts and
     Generators, one per run): each run's random streams (jitter, loss) come from its own."""
     builts = built if isinstance(built, list) else [built]
-    rngs = rng if isinstance(rng, list) else [rng]
+    rngs = rng if isinstance(rng, Sequence) else [rng]  # a list or batch.Streams
     first = builts[0]
     return Network(
         [b.topology for b in builts],

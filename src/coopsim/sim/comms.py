@@ -121,7 +121,7 @@ class Network:
             raise ConfigError("batch", "one channel and one random generator per run")
         self.links = LinkWeights(topologies, n_nodes)
         self.n_nodes, self.m, self.offset = n_nodes, m, n_nodes - m
-        self.channels, self.rngs = list(channels), list(rngs)
+        self.channels, self.rngs = list(channels), rngs  # rngs: indexed per run only
         src, dst = self.links.src, self.links.dst
         n_links = src.size
         self._src, self._dst = src, dst
