@@ -269,3 +269,19 @@ def test_a_named_family_is_memoised_by_every_parameter(family, directed):
         assert g == direct(m, w, center)
         assert np.array_equal(g.edges, direct(m, w, center).edges)
         assert agent_graph(spec(**kw), m, "graph") is g  # the same immutable graph again
+
+
+def test_runs_with_one_fixed_graph_share_its_topology():
+    from coopsim.build import build
+    from coopsim.config import load_scenario
+    from coopsim.sim.topology import FixedTopology
+
+    path = "scenarios/paper/fig05_delay.yaml"
+    a, b = (build(load_scenario(path, [f"comms.delay={d}"])) for d in (0.0, 0.05))
+    other = build(load_scenario(path, ["graph.weights=2.0"]))
+    assert a.topology is b.topology and other.topology is not a.topology
+    for built in (a, other):
+        alone = FixedTopology(built.graphs[0])
+        for x, y in zip(built.topology.links(), alone.links(), strict=True):
+            assert np.array_equal(x, y)
+        assert built.topology.graphs == [built.graphs[0]]

@@ -172,6 +172,13 @@ def _family_graph(family: str, m: int, directed: bool, w: float, center: int | N
     return Digraph.star(m, center - 1, directed, w)
 
 
+@functools.lru_cache(maxsize=256)
+def _fixed_topology(g: Digraph) -> FixedTopology:
+    """One fixed graph's topology, shared by the runs that have that graph (it is read
+    only: edge arrays and the links, found once instead of once a run)."""
+    return FixedTopology(g)
+
+
 def virtual_targets(scn: Scenario) -> list[int] | None:
     va = scn.virtual_agent
     if va is None:
@@ -198,7 +205,7 @@ def topology_of(scn: Scenario) -> tuple[list[Digraph], Topology]:
 
     if scn.graph is not None:
         g = aug(agent_graph(scn.graph, m, "graph"))
-        return [g], FixedTopology(g)
+        return [g], FixedTopology(g) if targets is not None else _fixed_topology(g)
     if scn.switching is not None:
         sw = scn.switching
         graphs = [aug(agent_graph(s, m, f"switching.graphs[{i}]")) for i, s in enumerate(sw.graphs)]
