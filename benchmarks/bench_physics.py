@@ -20,8 +20,9 @@ and prints overhead = plant / raw (against the faster raw variant), the real-tim
 comms, governor, filter, plant) of m robots converging to a formation from a grid, with
 the governor and the safety filter on against both off, one run each (targets: at most
 1.5x at 5 robots, 1.2x at 50; cost per robot at 200 within 1.3x of that at 5), and the
-QP solve time per tick. Every time is the best of ``--repeats`` runs (the machine is
-shared). Run:
+QP solve time and the whole filter's time per tick. Every time is the best of
+``--repeats`` runs (the machine is shared); the plain run, short without a governor, the
+best of max(5, 3 repeats). Run:
 
     .venv/bin/python benchmarks/bench_physics.py [--seconds 10] [--repeats 3] [--wheel-layer]
 """
@@ -165,11 +166,14 @@ def wheel_layer(args) -> None:
     print(f"dynamic closed loop, {args.seconds:g} s, governor + safety filter on vs off")
     print("per control tick (a governed run takes more ticks for the same controller time)")
     print(f"{'m':>4} {'off us':>8} {'on us':>8} {'ratio':>6} {'us/robot on':>12} "
-          f"{'QP us/tick':>10} {'changed':>8} {'status':>10}")  # fmt: skip
+          f"{'QP us/tick':>10} {'filter us':>9} {'changed':>8} {'status':>10}")  # fmt: skip
     per_robot, ratio = {}, {}
     for m in sizes:
         off_ticks = round(args.seconds / args.control_step)  # no governor: physical = controller
-        off = min(time_wheel_layer(m, args.seconds, False)[0] for _ in range(args.repeats))
+        # the plain run is short (no governor: seconds / control_step ticks), so its best
+        # of few repeats is noisy; more repeats only lower it (a larger, safer ratio)
+        off_repeats = max(5, 3 * args.repeats)
+        off = min(time_wheel_layer(m, args.seconds, False)[0] for _ in range(off_repeats))
         off /= off_ticks  # s per tick
         best, summary = None, None
         for _ in range(args.repeats):
@@ -179,11 +183,13 @@ def wheel_layer(args) -> None:
         ticks = round(summary["t_end"] / args.control_step)  # the governed run ticks more
         sf = summary.get("safety", {})
         qp = 1e6 * (sf.get("solve_time_total_s") or 0.0) / max(ticks, 1)
+        filt = 1e6 * (sf.get("filter_time_total_s") or 0.0) / max(ticks, 1)
         best /= max(ticks, 1)
         ratio[m], per_robot[m] = best / off, 1e6 * best / m
         changed, status = sf.get("changed_fraction", 0), summary["status"]
         print(f"{m:>4} {1e6 * off:>8.0f} {1e6 * best:>8.0f} {ratio[m]:>6.2f} "
-              f"{per_robot[m]:>12.1f} {qp:>10.1f} {changed:>8.3f} {status:>10}")  # fmt: skip
+              f"{per_robot[m]:>12.1f} {qp:>10.1f} {filt:>9.1f} "
+              f"{changed:>8.3f} {status:>10}")  # fmt: skip
     for m, target in ((5, 1.5), (50, 1.2)):
         if m in ratio:
             print(f"target on/off <= {target} at m={m}: {ratio[m]:.2f} "

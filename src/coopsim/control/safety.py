@@ -213,6 +213,7 @@ class SafetyFilter:
             self._dense = None
         self._verlet = None  # the k-d tree path's candidate pairs and where they were found
         self._eye = {}  # the QP's Hessian (identity) by size, read-only to DAQP
+        self._no_robot = np.full(self.m, -1)
         if self.arena is not None:
             half = 0.5 * self.distance
             a = self.arena
@@ -362,7 +363,7 @@ class SafetyFilter:
         of the ``stopped`` robots, whose u is fixed at 0."""
         robots = members.nonzero()[0]
         na = robots.size
-        local = np.full(self.m, -1)
+        local = self._no_robot.copy()  # -1: not in this QP
         local[robots] = np.arange(na)
         sel = rows & (members[tick.i] | members[tick.j])
         a, b = local[tick.i[sel]], local[tick.j[sel]]
@@ -374,7 +375,7 @@ class SafetyFilter:
         # column: its end of the row is fixed at u = 0)
         Ac = A.view(complex)
         r = np.arange(npairs)
-        if (a >= 0).all() and (b >= 0).all():
+        if not stopped.any():  # a row's other end is in its component: a member
             Ac[r, a] = dp2
             Ac[r, b] = -dp2
         else:
@@ -392,8 +393,9 @@ class SafetyFilter:
         wheel[k, 1, k] = se - je
         # the bounds as DAQP takes them: the box on x, then the rows
         n = 2 * na
-        stacked_lower = np.full(n + npairs + n, -self._wheel_lim)
-        stacked_upper = np.full(n + npairs + n, self._wheel_lim)
+        stacked_lower, stacked_upper = np.empty(n + npairs + n), np.empty(n + npairs + n)
+        stacked_lower.fill(-self._wheel_lim)
+        stacked_upper.fill(self._wheel_lim)
         if tick.hi is not None:
             stacked_lower[:n] = tick.lo[robots].ravel()
             stacked_upper[:n] = tick.hi[robots].ravel()
@@ -593,7 +595,7 @@ class SafetyFilter:
         }
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _Tick:
     """One tick's evaluated constraints (the slow path's input)."""
 
