@@ -1,6 +1,6 @@
 """metrics.series without faults (its transposed fast path) against the plain formulas of
 the module docstring, bit for bit: each robot count, with and without a batch axis, long
-records (blocks of ticks), non-finite poses."""
+records (blocks of ticks), non-finite poses, signed zeros and exact agreement."""
 
 import numpy as np
 import pytest
@@ -31,6 +31,11 @@ def test_series_equals_the_plain_formulas(m, lead):
     state[-1, ..., :2] = 1e200  # squares overflow: inf
     offsets = rng.normal(size=(*lead[1:], m, 2))
     c = rng.normal(size=(*lead[1:], 1, 3))
+    q[1] = -0.0  # agreement on signed zeros, then on a value, then on the limit: zeros
+    q[2, ..., 0] = 0.0
+    q[3] = q[3, ..., :1, :]
+    q[4] = c
+    state[5, ..., 2] = -0.0
     with np.errstate(all="ignore"):
         want = plain(q, state, offsets, c)
         got = metrics.series({"q": q, "state": state}, offsets=offsets, c=c)
