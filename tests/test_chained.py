@@ -200,3 +200,31 @@ def test_unicycle_arc_step_is_the_exact_zoh_solution():
     v[0, 1] = 0.0  # straight line
     fine = rk4_step(unicycle_rhs, pose, v, 0.1, substeps=200)
     np.testing.assert_allclose(unicycle_arc_step(pose, v, 0.1), fine, atol=1e-12)
+
+
+def test_the_arc_step_and_transform_58_are_their_plain_formulas_bit_for_bit():
+    """The in-place forms of the batch's hot path against the formulas as written."""
+    from coopsim.model.chained import unicycle_arc_step
+
+    rng = np.random.default_rng(11)
+    pose = rng.normal(size=(64, 5, 3)) * 10.0 ** rng.integers(-4, 4, size=(64, 1, 1))
+    v = rng.normal(size=(64, 5, 2)) * 10.0 ** rng.integers(-6, 3, size=(64, 1, 1))
+    off = rng.normal(size=(64, 5, 2))
+    v[0, :, 1] = 0.0  # straight lines
+    v[1, :2, 1] = -0.0
+    pose[2, 0] = [np.inf, -0.0, np.nan]
+    for h in (0.01, 0.5):
+        th = pose[..., 2]
+        half = (0.5 * h) * v[..., 1]
+        sinc = np.divide(np.sin(half), half, out=np.ones_like(half), where=half != 0.0)
+        chord = (h * v[..., 0]) * sinc
+        mid = th + half
+        x, y = pose[..., 0] + chord * np.cos(mid), pose[..., 1] + chord * np.sin(mid)
+        want = np.stack([x, y, th + 2.0 * half], axis=-1)
+        with np.errstate(all="ignore"):
+            assert unicycle_arc_step(pose, v, h).tobytes() == want.tobytes()
+    dx, dy, th = pose[..., 0] - off[..., 0], pose[..., 1] - off[..., 1], pose[..., 2]
+    c, s = np.cos(th), np.sin(th)
+    want = np.stack([-th, dx * c + dy * s, dy * c - dx * s], axis=-1)
+    with np.errstate(all="ignore"):
+        assert poses_to_chained(pose, off).tobytes() == want.tobytes()

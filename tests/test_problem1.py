@@ -174,3 +174,35 @@ def test_divergence_past_the_numerical_horizon_names_it(capsys, tmp_path):
     assert code == 3
     assert "exceeds the sigma-process' numerical horizon" in out.splitlines()[0]
     assert "past the sigma-process' numerical horizon" in out and "not an unstable law" in out
+
+
+def test_the_batched_sigma_law_is_its_plain_formulas_bit_for_bit():
+    """message and control (n = 3 and 4, B runs, held eta) against (6)-(7), (11), (14)
+    written out as the module docstring gives them, in its order of operations."""
+    from coopsim.control.sigma import SigmaProcessController
+
+    rng = np.random.default_rng(5)
+    B, m = 6, 5
+    for n in (3, 4):
+        gamma, beta = rng.uniform(0.1, 1, B), rng.uniform(0.5, 2, B)
+        mu, hold = rng.normal(size=(B, n - 2)), 0.01
+        q, r = rng.normal(size=(B, m, n)), rng.normal(size=(B, m, 2))
+        q[0, 0, 0] = r[1, 1, 1] = -0.0
+        t = rng.uniform(0, 10, B)
+        ctl = SigmaProcessController(n, gamma, beta, mu, None, hold)
+        y, u = ctl.message(t, q), ctl.control(t, q, r)
+        g, b_, e = gamma[:, None], beta[:, None], beta * np.exp(-gamma * t)
+        scale = np.exp(gamma * t)[:, None]
+        x = q[..., 2:] * (scale[:, :, None] if n == 3 else scale[:, None] ** np.arange(1, n - 1))
+        mux = x[..., 0] * mu[:, :1] if n == 3 else (x @ mu[:, :, None])[..., 0]
+        x2 = q[..., 1] - mux
+        avg = -np.expm1(-gamma * hold) / (gamma * hold)
+        u1 = -r[..., 0] + (e * avg)[:, None]
+        ratio = b_ * u1 / e[:, None]
+        gain = np.arange(1, n - 1) * g * mu
+        gx = x[..., 0] * gain[:, :1] if n == 3 else (x @ gain[:, :, None])[..., 0]
+        comp = gx + mu[:, :1] * (x2 + mux) * ratio
+        if n > 3:
+            comp = comp + (x[..., :-1] @ mu[:, 1:, None])[..., 0] * ratio
+        assert y.tobytes() == np.stack([q[..., 0], x2], axis=-1).tobytes()
+        assert u.tobytes() == np.stack([u1, comp - r[..., 1]], axis=-1).tobytes()

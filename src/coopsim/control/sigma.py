@@ -69,6 +69,7 @@ class SigmaProcessController:
         self._k = np.arange(3, n + 1)  # state index k of x_k, k = 3..n
         self._gain = (self._k - 2) * self.gamma[:, None] * self.mu  # (B, n-2)
         self._cache = (None, None, None, None)  # sigma of the last message() call
+        self._wide_of: dict[int, tuple] = {}  # m -> _wide(m)
 
     def eta(self, t) -> np.ndarray:
         """eta = beta e^{-gamma t} (B,) (eq. 7, solved exactly: Remark 7)."""
@@ -78,7 +79,7 @@ class SigmaProcessController:
         """Eq. (11): x2 (B, m) and x_3..x_n (B, m, n-2), for q (B, m, n)."""
         if self.n == 3:  # one sigma state: elementwise (the common case, and the fast one)
             x = q[..., 2:] * np.exp(self.gamma * t)[:, None, None]
-            return q[..., 1] - x[..., 0] * self.mu[:, :1], x
+            return q[..., 1] - x[..., 0] * self._wide(q.shape[1])[1], x
         scale = np.exp(self.gamma * t)[:, None] ** (self._k - 2)  # (beta / eta)^{k-2}
         x = q[..., 2:] * scale[:, None, :]
         x2 = q[..., 1] - _dot(x, self.mu)
@@ -113,20 +114,39 @@ class SigmaProcessController:
         ct, cq, x2, x = self._cache
         if cq is not q or ct is None or (ct is not t and not np.array_equal(ct, t)):
             x2, x = self.sigma(t, q)
-        u1 = -r[..., 0] + (eta * self._avg)[:, None]
-        ratio = self.beta[:, None] * u1 / eta[:, None]  # beta u1 / eta
+        # the operations of the formulas in their order, in place where a temporary would
+        # be (the batch's hot path)
+        u1 = np.negative(r[..., 0])
+        u1 += (eta * self._avg)[:, None]
+        beta, mu3, gain = self._wide(q.shape[1])
+        ratio = np.multiply(beta, u1)
+        ratio /= eta[:, None]  # beta u1 / eta
         if self.n == 3:
             x3 = x[..., 0]
-            mux, gx = x3 * self.mu[:, :1], x3 * self._gain[:, :1]
+            mux, gx = x3 * mu3, x3 * gain
         else:
             mux, gx = _dot(x, self.mu), _dot(x, self._gain)
-        comp = gx + self.mu[:, :1] * (x2 + mux) * ratio
+        comp = np.add(x2, mux, out=mux)
+        comp *= mu3
+        comp *= ratio
+        comp = np.add(gx, comp, out=comp)
         if self.n > 3:  # sum_{k>=4} mu_k x_{k-1}
-            comp = comp + _dot(x[..., :-1], self.mu[:, 1:]) * ratio
+            comp += _dot(x[..., :-1], self.mu[:, 1:]) * ratio
         u = np.empty((*q.shape[:2], 2))
         u[..., 0] = u1
-        u[..., 1] = comp - r[..., 1]
+        np.subtract(comp, r[..., 1], out=u[..., 1])
         return u[0] if single else u
+
+    def _wide(self, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """beta, mu_3 and gamma mu_3 as (B, m) arrays (made once per m): numpy runs an
+        operation with a (B, 1) operand as B loops of m, about twice as slow at m = 5."""
+        got = self._wide_of.get(m)
+        if got is None:
+            got = self._wide_of[m] = tuple(
+                np.repeat(a, m, axis=1)
+                for a in (self.beta[:, None], self.mu[:, :1], self._gain[:, :1])
+            )
+        return got
 
 
 def _dot(x: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -99,8 +99,13 @@ def poses_to_chained(pose: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
     q = np.empty(pose.shape)
     np.negative(pose[..., 2], out=q[..., 0])
-    q[..., 1] = dx * c + dy * s
-    q[..., 2] = dy * c - dx * s
+    # each product into a buffer of its own, each sum straight into q (the batch's hot
+    # path: no temporary copied into q's columns)
+    xc, ys = dx * c, dy * s
+    np.add(xc, ys, out=q[..., 1])
+    np.multiply(dy, c, out=xc)
+    np.multiply(dx, s, out=ys)
+    np.subtract(xc, ys, out=q[..., 2])
     return q
 
 
@@ -173,10 +178,17 @@ def unicycle_arc_step(pose: np.ndarray, v: np.ndarray, h: float) -> np.ndarray:
     th = pose[..., 2]
     half = (0.5 * h) * v[..., 1]
     sinc = np.divide(np.sin(half), half, out=np.ones_like(half), where=half != 0.0)
-    chord = (h * v[..., 0]) * sinc
+    chord = np.multiply(h, v[..., 0])
+    chord *= sinc
     mid = th + half
     out = np.empty_like(pose)
-    out[..., 0] = pose[..., 0] + chord * np.cos(mid)
-    out[..., 1] = pose[..., 1] + chord * np.sin(mid)
-    out[..., 2] = th + 2.0 * half
+    # in place and straight into out's columns (the batch's hot path): the same operations
+    step = np.cos(mid)
+    step *= chord
+    np.add(pose[..., 0], step, out=out[..., 0])
+    np.sin(mid, out=step)
+    step *= chord
+    np.add(pose[..., 1], step, out=out[..., 1])
+    np.multiply(2.0, half, out=step)
+    np.add(th, step, out=out[..., 2])
     return out
