@@ -51,12 +51,10 @@ def _max(x: np.ndarray, w: np.ndarray | None, axis) -> np.ndarray:
     return np.where(w.any(axis=-1), out, np.nan)
 
 
-def _cols(x: np.ndarray, like: np.ndarray | None = None) -> np.ndarray:
-    """x (..., m, c) as (m, c, ...): a contiguous copy, or a view broadcast to ``like``'s
-    shape (a small array such as the offsets or the limit c: not copied)."""
-    if like is None:
-        return np.moveaxis(x, (-2, -1), (0, 1)).copy()  # a copy: callers write into it
-    return np.moveaxis(np.broadcast_to(x, like.shape), (-2, -1), (0, 1))
+def _cols(x: np.ndarray) -> np.ndarray:
+    """x (..., m, c) as a contiguous copy (m, c, ...) (callers write into it); a small
+    array such as the offsets or the limit c goes through :func:`_front` instead."""
+    return np.moveaxis(x, (-2, -1), (0, 1)).copy()
 
 
 def _mean0(xt: np.ndarray) -> np.ndarray:
@@ -80,17 +78,26 @@ def _centred(offsets) -> np.ndarray:
     return offsets - offsets.mean(axis=-2, keepdims=True)
 
 
+def _front(x, ndim: int) -> np.ndarray:
+    """x (..., m, c) (or (c,)) as a contiguous (m, c, 1, ..., ...) that broadcasts against
+    :func:`_cols` of an array of ``ndim`` dimensions: made once for a whole record, and a
+    contiguous operand (the runs' axis last) where the broadcast view strode over m c."""
+    x = np.atleast_2d(x)
+    xt = np.ascontiguousarray(np.moveaxis(x, (-2, -1), (0, 1)))
+    return xt.reshape(xt.shape[:2] + (1,) * (ndim - x.ndim) + xt.shape[2:])
+
+
 def _formation_error(r: np.ndarray, centred: np.ndarray) -> np.ndarray:
     """formation_error without faults, of positions r (..., m, 2), the offsets centred
-    (:func:`_centred`: once for a whole record, not per block)."""
-    return _formation_error_t(_cols(r), centred, r.shape)
+    (:func:`_centred`)."""
+    return _formation_error_t(_cols(r), _front(centred, r.ndim))
 
 
-def _formation_error_t(rt: np.ndarray, centred: np.ndarray, shape: tuple) -> np.ndarray:
-    """:func:`_formation_error` of rt = _cols(r) (m, 2, ...), which it overwrites; ``shape``
-    is r's."""
+def _formation_error_t(rt: np.ndarray, centred_t: np.ndarray) -> np.ndarray:
+    """:func:`_formation_error` of rt = _cols(r) (m, 2, ...), which it overwrites, and the
+    centred offsets as :func:`_front` gives them."""
     dev = np.subtract(rt, _mean0(rt), out=rt)
-    dev -= np.moveaxis(np.broadcast_to(centred, shape), (-2, -1), (0, 1))
+    dev -= centred_t
     with np.errstate(over="ignore"):  # a run gone beyond ~1e154 units: inf, not a warning
         np.square(dev, out=dev)
         sq = np.add(dev[:, 0], dev[:, 1], out=dev[:, 0])  # (m, ...)
@@ -122,13 +129,14 @@ def _disagreement(qt: np.ndarray) -> np.ndarray:
 
 def limit_error(q: np.ndarray, c: np.ndarray, working=None) -> np.ndarray:
     if working is None:
-        return _limit_error(_cols(q), np.asarray(c), q)
+        return _limit_error(_cols(q), _front(np.asarray(c), q.ndim))
     return _max(np.abs(q - c), working, (-1, -2))
 
 
-def _limit_error(qt: np.ndarray, c: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """limit_error without faults, of qt = _cols(q), which it overwrites."""
-    dev = np.subtract(qt, _cols(c, like=q), out=qt)
+def _limit_error(qt: np.ndarray, c_t: np.ndarray) -> np.ndarray:
+    """limit_error without faults, of qt = _cols(q), which it overwrites, and the limit c
+    as :func:`_front` gives it."""
+    dev = np.subtract(qt, c_t, out=qt)
     return np.abs(dev, out=dev).max(axis=(0, 1))
 
 
@@ -159,16 +167,19 @@ def series(arrays: dict, *, offsets=None, c=None, qd=None, desired_pose=None, wo
     memory (page faults) on each operation."""
     q = arrays["q"]
     c = None if c is None else np.asarray(c)
-    centred = None if offsets is None or working is not None else _centred(offsets)
+    fast = working is None  # the transposed path: the offsets and c made for it once
+    centred = _front(_centred(offsets), q.ndim) if fast and offsets is not None else None
+    c_t = _front(c, q.ndim) if fast and c is not None else None
     step = max(1, _BLOCK // max(q[0].size, 1))
     if q.shape[0] <= step:
-        return _series(arrays, offsets, centred, c, qd, desired_pose, working)
+        return _series(arrays, offsets, centred, c, c_t, qd, desired_pose, working)
     blocks = [
         _series(
             {k: arrays[k][i : i + step] for k in ("q", "state") if k in arrays},
             offsets,
             centred,
             c,
+            c_t,
             None if qd is None else qd[i : i + step],
             None if desired_pose is None else desired_pose[i : i + step],
             None if working is None else working[i : i + step],
@@ -178,8 +189,9 @@ def series(arrays: dict, *, offsets=None, c=None, qd=None, desired_pose=None, wo
     return {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
 
 
-def _series(arrays, offsets, centred, c, qd, desired_pose, w) -> dict:
-    """:func:`series` of one block of ticks; ``centred`` the offsets centred (no faults)."""
+def _series(arrays, offsets, centred, c, c_t, qd, desired_pose, w) -> dict:
+    """:func:`series` of one block of ticks; without faults ``centred`` the offsets centred
+    and ``c_t`` the limit, as :func:`_front` gives them."""
     q = arrays["q"]
     qt = _cols(q) if w is None else None  # shared by disagreement and limit_error
     out = {"disagreement": disagreement(q, w) if qt is None else _disagreement(qt)}
@@ -191,13 +203,13 @@ def _series(arrays, offsets, centred, c, qd, desired_pose, w) -> dict:
         else:  # one transposed copy of the poses for both
             st = _cols(poses)  # (m, 3, ...)
             spread = st[:, 2].max(axis=0) - st[:, 2].min(axis=0)
-            out["formation_error"] = _formation_error_t(st[:, :2], centred, poses[..., :2].shape)
+            out["formation_error"] = _formation_error_t(st[:, :2], centred)
             out["heading_spread"] = spread
         if desired_pose is not None:
             out["centroid_error"] = centroid_error(poses, desired_pose, w)
             out["heading_error"] = heading_error(poses, desired_pose, w)
     if c is not None:
-        out["limit_error"] = limit_error(q, c, w) if qt is None else _limit_error(qt, c, q)
+        out["limit_error"] = limit_error(q, c, w) if qt is None else _limit_error(qt, c_t)
     if qd is not None:
         out["tracking_error"] = tracking_error(q, qd, w)
     return out
