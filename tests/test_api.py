@@ -222,11 +222,13 @@ def test_batch_metrics_equal_each_runs_own():
                 np.testing.assert_allclose(x, alone.series[name], rtol=1e-12, atol=1e-12)
 
 
-def test_batch_metric_summaries_are_each_runs_own():
+@pytest.mark.parametrize("early", [True, False])
+def test_batch_metric_summaries_are_each_runs_own(early):
     """metrics.summarize_batch (final, max, settling time of B runs at once) against
     metrics.summarize run by run, on series with NaN, inf, signed zeros, runs settled from
-    the start, never settled, ending early (rows past a run's end are garbage), and one
-    tolerance per run: the same summaries (repr: NaN and -0.0 count)."""
+    the start, never settled, ending early (rows past a run's end are garbage) or all
+    complete (no mask), and one tolerance per run: the same summaries (repr: NaN and -0.0
+    count)."""
     from coopsim.analysis.metrics import summarize, summarize_batch
 
     rng = np.random.default_rng(11)
@@ -239,7 +241,7 @@ def test_batch_metric_summaries_are_each_runs_own():
     x[:, 4] = np.nan  # all NaN
     x[7, 5] = np.inf  # an infinite maximum; the run settles after it
     x[:, 6] = 10.0  # never settles
-    ends = np.array([39, 39, 20, 39, 39, 39, 39, 3, 0])
+    ends = np.array([39, 39, 20, 39, 39, 39, 39, 3, 0]) if early else np.full(B, rows - 1)
     x[ends[7] + 1 :, 7] = -1e300  # garbage past the end
     tols = [0.05, 0.05, 0.05, 0.1, 0.05, 0.01, 1.0, 0.5, 0.05]
     named = {"a": x, "b": x[::-1].copy()}

@@ -247,21 +247,25 @@ def summarize_batch(t: np.ndarray, named: dict, ends: np.ndarray, tols: list) ->
     ends = np.asarray(ends)
     B, rows = len(ends), t.shape[0]
     cols = np.arange(B)
-    past = np.arange(rows)[:, None] > ends  # (rows, B)
+    # (rows, B): the rows past each run's end, None where every run has every row (no
+    # mask to apply: a batch whose runs all completed)
+    past = np.arange(rows)[:, None] > ends if (ends < rows - 1).any() else None
     tol = np.asarray(tols, dtype=float)
     per_name = {}
     for name, x in named.items():
         final = x[ends, cols].tolist()
         with np.errstate(invalid="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN run: redone below
-            peak = np.nanmax(np.where(past, np.nan, x), axis=0)
+            peak = np.nanmax(x if past is None else np.where(past, np.nan, x), axis=0)
         # a maximum is exact in any order, but the sign of a zero one and which NaN comes
         # back may not be: those runs (rare) take the one-run path
         again = np.flatnonzero(~(peak != 0.0))
         peak = peak.tolist()
         for b in again.tolist():
             peak[b] = float(np.nanmax(x[: ends[b] + 1, b]))
-        above = ~(x < tol) & ~past
+        above = ~(x < tol)
+        if past is not None:
+            above &= ~past
         last = rows - 1 - np.argmax(above[::-1], axis=0)  # the last row above tol
         settle = t[np.minimum(last + 1, rows - 1)].tolist()
         never = (last == ends).tolist()
