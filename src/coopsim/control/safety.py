@@ -214,6 +214,7 @@ class SafetyFilter:
         self._verlet = None  # the k-d tree path's candidate pairs and where they were found
         self._eye = {}  # the QP's Hessian (identity) by size, read-only to DAQP
         self._no_robot = np.full(self.m, -1)
+        self.shared = None  # (SafetyBatch, run): it counts this run's fast-path ticks
         if self.arena is not None:
             half = 0.5 * self.distance
             a = self.arena
@@ -574,8 +575,13 @@ class SafetyFilter:
         qp_rounds_max: the most lazy-row rounds one tick needed (:meth:`_solve_tick`).
         fallbacks: ticks some robots were stopped; stopped_robot_ticks: robots x ticks.
         """
-        ticks = self._ticks
-        d = None if math.isinf(self._min_h) else math.sqrt(self._min_h) * self.scale
+        ticks, min_h, filter_time = self._ticks, self._min_h, self._filter_time
+        if self.shared is not None:  # the ticks a SafetyBatch let through for this run
+            batch, b = self.shared
+            ticks += int(batch.ticks[b])
+            min_h = min(min_h, float(batch.min_h[b]))
+            filter_time += float(batch.time[b])
+        d = None if math.isinf(min_h) else math.sqrt(min_h) * self.scale
         return {
             "ticks": ticks,
             "changed_ticks": self._changed,
@@ -588,7 +594,7 @@ class SafetyFilter:
             "stopped_robot_ticks": self._stopped,
             "solve_time_total_s": self._solve_time,
             "solve_time_mean_s": self._solve_time / self._solves if self._solves else 0.0,
-            "filter_time_total_s": self._filter_time,
+            "filter_time_total_s": filter_time,
             "distance_m": self.distance * self.scale,
             "min_distance_m": d,
             "min_margin_m": None if d is None else d - self.distance * self.scale,

@@ -171,6 +171,13 @@ class Loop:
         self.bound = np.broadcast_to(np.asarray(bound, dtype=float), (self.B,)).copy()
         self.clock = clock
         self.safety = safety
+        # the filters' fast path for all runs at once (control/safety_batch.py): batches of
+        # up to 32 robots, where a loop over the runs' filters would cost ~20 us a run
+        self._safety_batch = None
+        if safety is not None and self.B > 1:
+            from coopsim.control.safety_batch import batch_of  # imports the QP library
+
+            self._safety_batch = batch_of(safety)
         # A constant-rate clock lands on the grid s_k = k (lambda dt) exactly; a governed
         # one accumulates lambda dt and cuts the last tick to land on the duration.
         rate = np.ones(self.B) if clock is None else clock.fixed_rate
@@ -313,7 +320,9 @@ class Loop:
                     if not self._grid:  # land on the duration
                         lam = np.minimum(lam, np.maximum((self.duration - s) / self.dt, 0.0))
                     cmd = lam[:, None, None] * cmd
-            if self.safety is not None:
+            if self._safety_batch is not None:
+                cmd = self._safety_batch.filter(y, cmd, active)
+            elif self.safety is not None:
                 cmd = cmd.copy()
                 for b in np.flatnonzero(active):
                     cmd[b] = self.safety[b].filter(y[b], cmd[b])
