@@ -9,7 +9,8 @@ single run: the same code). Its phase order, written down once:
       5. control    u = controller.control(s, q, r)
       6. actuate    c = agents.to_command(u, q)          (v1, v2) for robots
       7. govern     lambda = clock.rate(c); c = lambda c (sim/governor.py; 1 without one)
-      8. filter     c = safety[b].filter(y[b], c[b])     (collision avoidance; when on)
+      8. filter     c = safety[b].filter(y[b], c[b])     (collision avoidance; when on;
+                    a batch tests every run's constraints in one pass first)
       9. check      state and command finite and within output.divergence_bound
      10. record, then plant.step(c) holds c for dt (the plant checks its own health);
          s += lambda dt
