@@ -78,7 +78,11 @@ cores shared with other jobs, load average 3-6):
 
 raw = ``Batch.step(nstep)`` over the same models after writing the same wheel targets,
 no other Python work; plant = ``state()`` + ``step()`` + ``extras()``; loop = the whole
-batched loop per robot-step; DynamicPlant at B = 1: 38.0 (1.31 of raw). The speedups are
+batched loop per robot-step; DynamicPlant at B = 1: 38.0 (1.31 of raw). (Since then the
+safety filters' fast path runs for the whole batch at once, control/safety_batch.py: the
+loop is 36.0, 31.3 and 29.7 us at B = 8, 32 and 128 against raw 27.3, 26.4 and 27.6, i.e.
+1.32, 1.19 and 1.08 x raw, and physics is 79, 90 and 94 % of it; processes remain the
+choice for two cores, threads now reach up to 1.65-1.89x.) The speedups are
 projected from CPU times for idle cores (threads: plant1 / (plant1 - raw1 + raw2 / 2);
 processes: plant1 / (their CPU / 2)), because the other jobs mostly held the second
 core; in one quiet window (2-thread CPU / wall = 1.94) B = 32 measured, wall clock,
