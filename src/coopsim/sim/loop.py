@@ -416,9 +416,10 @@ class Loop:
     def _check_law(self, t: float, law: np.ndarray, runs: np.ndarray) -> np.ndarray:
         """(B,) bool: the ``runs`` whose law asks beyond the bound before the governor
         scales it down (a governor at governor.min_lambda hides a law running away)."""
-        big = np.abs(law).max(axis=2)  # (B, m)
-        if big.max() <= self._bound_min:
+        size = np.abs(law)
+        if size.max() <= self._bound_min:  # every run within every bound: one reduction
             return self._none
+        big = size.max(axis=2)  # (B, m)
         bad = runs & ~(big.max(axis=1) <= self.bound)
         for b in np.flatnonzero(bad):
             self.causes[int(b)] = (
