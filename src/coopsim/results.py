@@ -79,13 +79,15 @@ def _batch_series(builts: list[Built], record, cs: list) -> dict[str, np.ndarray
         return None
     ends = record.end
     rows = int(ends.max()) + 1
-    s = record.s[:rows].copy()
-    for b, e in enumerate(ends):  # past a run's end its clock stays where it stopped
-        s[e + 1 :, b] = s[e, b]
     first = builts[0]
     robots = first.scenario.agents.model == "unicycle"
-    refs = [b.reference_at(s[:, i]) for i, b in enumerate(builts)]
-    ref = {k: np.stack([r[k] for r in refs], axis=1) for k in refs[0]}  # (rows, B, ...)
+    ref = {}  # no reference (Problem 1): no clocks to read it at
+    if any(b.reference_table is not None for b in builts):
+        s = record.s[:rows].copy()
+        for b, e in enumerate(ends):  # past a run's end its clock stays where it stopped
+            s[e + 1 :, b] = s[e, b]
+        refs = [b.reference_at(s[:, i]) for i, b in enumerate(builts)]
+        ref = {k: np.stack([r[k] for r in refs], axis=1) for k in refs[0]}  # (rows, B, ...)
     with np.errstate(all="ignore"):  # an ended run's rows past its end may be anything
         return metrics.series(
             {"q": record.q[:rows], "state": record.state[:rows]},
