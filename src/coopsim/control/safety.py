@@ -300,13 +300,13 @@ class SafetyFilter:
             bad |= ((uw > hi) | (uw < lo)).any(axis=1)
         else:
             hi = lo = None
-        if not (bad_pair.any() or bad.any()):
+        if not (np.count_nonzero(bad_pair) or np.count_nonzero(bad)):  # (0.2 against 0.7 us)
             return None
         # The pairs that get a row: within the neighbourhood and not implied by the wheel
         # rows. |dh/dt| <= 4 |dp| u_max for any u within the wheel limits, so where
         # alpha(h) exceeds that (with 1 % to spare) the row holds whatever the robots do.
         # (A law beyond its wheel limits may violate such a row: its robot is flagged.)
-        keep = (alpha < (4.04 * self._u_max) * np.sqrt(d2)) & near
+        keep = ((alpha < (4.04 * self._u_max) * np.sqrt(d2)) & near).nonzero()[0]
         i, j = i[keep], j[keep]
         return _Tick(e, u, i, j, dp[keep], alpha[keep], hi, lo, bad, bad_pair[keep])
 
