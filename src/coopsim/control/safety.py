@@ -140,7 +140,10 @@ class SafetyFilter:
     class_k             "linear" or "cubic" alpha
 
     The attributes ``distance``, ``projection`` and ``neighbourhood`` hold D, l and the
-    radius converted to scenario units; ``arena`` is in scenario units as given.
+    radius converted to scenario units; ``arena`` is in scenario units as given;
+    ``scale``, ``half_track`` and ``gain`` as given, ``cubic`` for class_k "cubic", and
+    ``wheel_check`` the rim speed (m/s) above which the law's command is filtered (r w_max,
+    plus 1e-9).
     """
 
     def __init__(
@@ -197,8 +200,9 @@ class SafetyFilter:
         self.arena = None if arena is None else _check_arena(arena, self.distance, self.scale)
         # wheel rate times r = cmd @ _wheels (columns left, right), in m/s
         self._wheels = np.array([[self.scale, self.scale], [-half_track, half_track]])
+        self.half_track = float(half_track)  # m
         self._wheel_lim = float(wheel_speed_limit) * float(wheel_radius)  # m/s at the rim
-        self._wheel_check = self._wheel_lim * (1.0 + WHEEL_TOL)
+        self.wheel_check = self._wheel_lim * (1.0 + WHEEL_TOL)
         self._wheel_inside = self._wheel_lim * (1.0 - WHEEL_TOL)
         # the fastest a safety point moves within the wheel limits (units/s): |u| is convex
         # in (v1, v2), so its maximum over the wheel-limit diamond is at a corner
@@ -291,7 +295,7 @@ class SafetyFilter:
         near = d2 <= self.neighbourhood**2  # the candidates reach a little farther
         bad_pair &= near
         rim = np.abs(cmd @ self._wheels)  # (m, 2) |r w_L|, |r w_R|
-        bad = np.maximum(rim[:, 0], rim[:, 1]) > self._wheel_check
+        bad = np.maximum(rim[:, 0], rim[:, 1]) > self.wheel_check
         if self.arena is not None:
             pw = p.view(float).reshape(self.m, 2)
             uw = u.view(float).reshape(self.m, 2)

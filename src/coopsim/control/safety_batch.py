@@ -73,9 +73,9 @@ class SafetyBatch:
         self._linear = np.where(cubic, 0.0, gain)
         self._cubic = np.where(cubic, gain / (self._d2 * self._d2), 0.0)
         self._any_cubic = bool(cubic.any())
-        self._scale = col([f._wheels[0, 0] for f in filters])
-        self._half = col([f._wheels[1, 1] for f in filters])
-        self._wheel = col([f._wheel_check for f in filters]) * (1.0 - WHEEL_MARGIN)
+        self._scale = col([f.scale for f in filters])
+        self._half = col([f.half_track for f in filters])
+        self._wheel = col([f.wheel_check for f in filters]) * (1.0 - WHEEL_MARGIN)
         self._own = np.array([f.arena is not None for f in filters])  # always their filter
         self.ticks = np.zeros(self.B, dtype=np.int64)  # ticks let through here
         self.min_h = np.full(self.B, np.inf)  # smallest squared pair distance seen, units^2
@@ -89,11 +89,11 @@ class SafetyBatch:
         through = self._through(poses, cmd, active) & active & ~self._own
         self.ticks += through
         out = cmd.copy()
-        own = active & ~through
+        to_filter = active & ~through  # their own filter decides
         n = int(np.count_nonzero(active))
         if n:
             self.time[active] += (time.perf_counter() - t0) / n
-        for b in own.nonzero()[0]:
+        for b in to_filter.nonzero()[0]:
             out[b] = self.filters[b].filter(poses[b], cmd[b])
         return out
 
