@@ -273,6 +273,23 @@ def test_ray_address_auto_without_a_cluster_is_one_quick_message(tmp_path):
     assert done.stderr.startswith("coopsim: error: --address: "), done.stderr  # or a stale one
 
 
+def test_a_gcs_probe_that_kills_its_process_is_reported_not_fatal(monkeypatch):
+    # Ray's GCS client can abort its process (a failed C++ check: Ray 2.61 with token
+    # authentication on and no token); the probe runs in a child, so coopsim survives it
+    from coopsim.sweep import backends
+
+    monkeypatch.setattr(
+        backends, "_GCS_PROBE", "import sys; sys.stderr.write('Check failed: token\\n'); "
+        "sys.exit(1)",
+    )
+    why = backends._not_a_gcs("127.0.0.1", 6379)
+    assert why == "Ray's GCS client exited with code 1: Check failed: token"
+    monkeypatch.setattr(backends, "_GCS_PROBE", "print('error RpcError: 404')")
+    assert backends._not_a_gcs("127.0.0.1", 6379) == "RpcError: 404"
+    monkeypatch.setattr(backends, "_GCS_PROBE", "print('auth')")
+    assert backends._not_a_gcs("127.0.0.1", 6379) is None
+
+
 def test_malformed_ray_address_is_a_clear_error():
     from coopsim.sweep.backends import probe_address
 

@@ -283,27 +283,58 @@ def probe_address(address: str, timeout: float = PROBE_S) -> None:
         )
 
 
+# Run in a child process: Ray's GCS client aborts its process (a failed C++ check, exit 1,
+# no Python exception) in some configurations, e.g. Ray >= 2.5x with token authentication
+# on by default and no token on this machine. The child turns authentication off for its
+# one call, so that it asks the server for the cluster's id whatever this machine's token
+# setting is; a cluster that wants a token still answers (with an authentication error).
+_GCS_PROBE = """
+import sys
+try:
+    from ray._raylet import GcsClient
+except ImportError:
+    print("unknown"); sys.exit(0)
+try:
+    GcsClient(address=sys.argv[1])
+except Exception as exc:
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    name = type(exc).__name__
+    auth = "auth" in name.lower() or "unauthenticated" in text.lower() or "rpc_code: 16" in text
+    print("auth" if auth else f"error {name}: {text}")
+    sys.exit(0)
+print("ok")
+"""
+
+
 def _not_a_gcs(host: str, port: int) -> str | None:
     """Why the server at host:port is not a Ray GCS, or None if it is (or if this Ray
-    cannot tell: its private GCS client is missing, or the cluster wants a token)."""
+    cannot tell: its private GCS client is missing, or the cluster wants a token). Asked
+    in a child process (``_GCS_PROBE``), its output captured, within PROBE_S + 20 s."""
+    import subprocess
+    import sys
+
+    address = f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+    env = dict(os.environ, RAY_AUTH_MODE="disabled")
     try:
-        from ray._raylet import GcsClient
-    except ImportError:
+        done = subprocess.run(
+            [sys.executable, "-c", _GCS_PROBE, address],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=PROBE_S + 20.0,
+        )
+    except subprocess.TimeoutExpired:
+        return f"no reply to Ray's GCS client within {PROBE_S + 20.0:g} s"
+    lines = done.stdout.strip().splitlines()
+    answer = lines[-1] if lines else ""
+    if answer in ("ok", "auth", "unknown"):
         return None
-    saved = os.dup(2)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)  # the GCS client's own warnings, written in C++
-        try:
-            GcsClient(address=f"[{host}]:{port}" if ":" in host else f"{host}:{port}")
-        except Exception as exc:
-            if "auth" in type(exc).__name__.lower():
-                return None  # it answered: ray.init reports the token problem
-            return f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc) else ''}"
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-    return None
+    if answer.startswith("error "):
+        return answer[len("error ") :]
+    tail = done.stderr.strip().splitlines()
+    return f"Ray's GCS client exited with code {done.returncode}" + (
+        f": {tail[-1][:200]}" if tail else ""
+    )
 
 
 def make_backend(name: str, workers: int | None = None, address: str | None = None):
