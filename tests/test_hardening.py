@@ -279,8 +279,9 @@ def test_a_gcs_probe_that_kills_its_process_is_reported_not_fatal(monkeypatch):
     from coopsim.sweep import backends
 
     monkeypatch.setattr(
-        backends, "_GCS_PROBE", "import sys; sys.stderr.write('Check failed: token\\n'); "
-        "sys.exit(1)",
+        backends,
+        "_GCS_PROBE",
+        "import sys; sys.stderr.write('Check failed: token\\n'); sys.exit(1)",
     )
     why = backends._not_a_gcs("127.0.0.1", 6379)
     assert why == "Ray's GCS client exited with code 1: Check failed: token"
