@@ -299,6 +299,35 @@ def test_a_command_that_satisfies_everything_is_returned_unchanged():
     assert filt.stats()["qp_solves"] == 0
 
 
+def test_batches_of_components_reach_the_one_qp_optimum(monkeypatch):
+    # a 40-robot jam solved as one QP (the default up to ONE_QP_UP_TO robots) and in
+    # batches of about 4 robots (the path above ONE_QP_UP_TO): the same commands, each
+    # within every barrier row
+    rng = np.random.default_rng(5)
+    m = 40
+    k = np.arange(m)
+    xy = 1.2 * D * np.column_stack((k % 8, k // 8))
+    th = rng.uniform(-np.pi, np.pi, m)
+    poses = np.column_stack((xy, th))
+    goals = xy[::-1] + 0.5 * D
+    one, batched = make(m), make(m)
+    batched_solves = 0
+    for _ in range(40):
+        cmd = go_to_goal(poses, goals)
+        a = one.filter(poses, cmd)
+        before = batched.stats()["qp_solves"]
+        with monkeypatch.context() as mp:
+            mp.setattr(safety, "ONE_QP_UP_TO", 4)
+            mp.setattr(safety, "QP_BATCH_ROBOTS", 4)
+            b = batched.filter(poses, cmd)
+        batched_solves += batched.stats()["qp_solves"] - before
+        np.testing.assert_allclose(a, b, atol=1e-9)
+        rate, h = all_pair_rates(poses, a)
+        assert (rate >= -2.0 * h - 1e-6 * (1 + np.abs(rate))).all()
+        poses = unicycle_arc_step(poses, a, DT)
+    assert batched_solves > 2 * one.stats()["qp_solves"] > 0  # the batches were used
+
+
 def test_a_far_component_keeps_its_command_while_another_binds():
     filt = make(4)
     poses = np.array([[0, 0, 0.0], [1.05 * D, 0, np.pi], [200, 0, 0.0], [200, 40, 0.0]])

@@ -45,10 +45,14 @@ the command unchanged, bit for bit (the fast path: no QP). Otherwise:
   round solves only the connected components (over its rows) that hold a violated
   constraint or a new row; every other robot keeps the law's command (its exact optimum)
   or its last solution.
-- Batches. Those components are solved in QPs of about QP_BATCH_ROBOTS robots (whole
-  components each): an active-set solver's cost grows faster than linearly with the
-  rows, so one block-diagonal QP of many small components costs more than its blocks
-  solved apart. The loops run over rounds and batches, never over robots or pairs.
+- Batches. Up to ONE_QP_UP_TO robots to solve, those components are one QP; beyond,
+  they are solved in QPs of about QP_BATCH_ROBOTS robots (whole components each): an
+  active-set solver's cost grows faster than linearly with the rows, so one
+  block-diagonal QP of very many small components costs more than its blocks solved
+  apart, but below ~64 robots each QP's fixed cost (building it, checking its solution:
+  ~20 numpy calls) outweighs that (at 50 robots in a jam, one QP instead of batches of
+  16: ~2 QPs a tick instead of 4, DAQP's own time the same, the filter ~35 % faster).
+  The loops run over rounds and batches, never over robots or pairs.
 
 Solver: DAQP (dual active-set; Arnstrom, Bemporad, Axehill 2022), chosen with
 ``benchmarks/bench_qp.py`` on this filter's own QPs at 5, 50 and 200 robots against OSQP,
@@ -99,6 +103,7 @@ DENSE_PAIRS_UP_TO = 32  # robots; above, the neighbourhood pairs come from a k-d
 FEASIBILITY_TOL = 1e-7  # relative tolerance of the check of a QP solution
 WHEEL_TOL = 1e-9  # relative: a law at the wheel limit up to rounding is not filtered
 QP_BATCH_ROBOTS = 16  # binding components are solved in QPs of about this many robots
+ONE_QP_UP_TO = 64  # robots: up to this many to solve, one QP holds them all (no batches)
 MAX_ROUNDS = 20  # lazy-row rounds before one with every row (the full QP)
 _INF = 1e30  # DAQP's infinity
 CLASS_K = ("linear", "cubic")
@@ -483,10 +488,11 @@ class SafetyFilter:
 
     def _solve_components(self, tick, u, rows, stopped, solved, todo, closed=False) -> None:
         """Solve, in place in ``u``, the components (over ``rows`` between free robots)
-        that hold a ``todo`` robot: in batches of whole components of about
-        QP_BATCH_ROBOTS robots (a loop over batches, not robots: DAQP's cost grows faster
-        than linearly with the active rows, so one block-diagonal QP of many small
-        components costs more than its blocks solved apart). The robots of a component
+        that hold a ``todo`` robot: in one QP up to ONE_QP_UP_TO robots, else in batches
+        of whole components of about QP_BATCH_ROBOTS robots (a loop over batches, not
+        robots: DAQP's cost grows faster than linearly with the active rows, so one
+        block-diagonal QP of very many small components costs more than its blocks
+        solved apart; module docstring). The robots of a component
         without a solution are stopped. ``closed``: every row's two ends are todo robots
         (and none is stopped), so those components are the todo robots and their labels
         are needed only to cut batches or to find a failing component."""
@@ -502,7 +508,7 @@ class SafetyFilter:
         act = active.nonzero()[0]
         if act.size == 0:
             return
-        if act.size <= QP_BATCH_ROBOTS:  # the common case: one QP
+        if act.size <= ONE_QP_UP_TO:  # the common case: one QP
             batches = (active,)
         else:  # whole components, in order, cut into batches of about QP_BATCH_ROBOTS
             if labels is None:
