@@ -328,6 +328,31 @@ def test_batches_of_components_reach_the_one_qp_optimum(monkeypatch):
     assert batched_solves > 2 * one.stats()["qp_solves"] > 0  # the batches were used
 
 
+def test_warm_rows_reach_the_cold_optimum_in_fewer_qps():
+    # the first round starts from the rows binding at the last tick (warm rows): in a
+    # 20-robot jam, the same commands as a filter that starts each tick from the violated
+    # rows alone (up to the solver's tolerance: the wheel rows are met to ~1e-9), in about
+    # half the QPs (one round a tick instead of two)
+    rng = np.random.default_rng(5)
+    m = 20
+    k = np.arange(m)
+    xy = 1.1 * D * np.column_stack((k % 8, k // 8))
+    poses = np.column_stack((xy, rng.uniform(-np.pi, np.pi, m)))
+    goals = xy[::-1] + 0.5 * D
+    warm, cold = make(m), make(m)
+    for _ in range(60):
+        cmd = go_to_goal(poses, goals)
+        a = warm.filter(poses, cmd)
+        cold._warm = None
+        b = cold.filter(poses, cmd)
+        np.testing.assert_allclose(a, b, atol=1e-7)
+        rate, h = all_pair_rates(poses, a)
+        assert (rate >= -2.0 * h - 1e-6 * (1 + np.abs(rate))).all()
+        poses = unicycle_arc_step(poses, a, DT)
+    assert warm.stats()["changed_ticks"] == 60
+    assert warm.stats()["qp_solves"] < 0.7 * cold.stats()["qp_solves"]
+
+
 def test_a_far_component_keeps_its_command_while_another_binds():
     filt = make(4)
     poses = np.array([[0, 0, 0.0], [1.05 * D, 0, np.pi], [200, 0, 0.0], [200, 40, 0.0]])
