@@ -299,17 +299,21 @@ def test_a_command_that_satisfies_everything_is_returned_unchanged():
     assert filt.stats()["qp_solves"] == 0
 
 
+def jam(m: int, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """m robots on a grid 8 wide, ``spacing`` apart, random headings, each sent to the
+    mirror robot's place: a jam in which most robots bind."""
+    k = np.arange(m)
+    xy = spacing * np.column_stack((k % 8, k // 8))
+    th = np.random.default_rng(5).uniform(-np.pi, np.pi, m)
+    return np.column_stack((xy, th)), xy[::-1] + 0.5 * D
+
+
 def test_batches_of_components_reach_the_one_qp_optimum(monkeypatch):
     # a 40-robot jam solved as one QP (the default up to ONE_QP_UP_TO robots) and in
     # batches of about 4 robots (the path above ONE_QP_UP_TO): the same commands, each
     # within every barrier row
-    rng = np.random.default_rng(5)
     m = 40
-    k = np.arange(m)
-    xy = 1.2 * D * np.column_stack((k % 8, k // 8))
-    th = rng.uniform(-np.pi, np.pi, m)
-    poses = np.column_stack((xy, th))
-    goals = xy[::-1] + 0.5 * D
+    poses, goals = jam(m, 1.2 * D)
     one, batched = make(m), make(m)
     batched_solves = 0
     for _ in range(40):
@@ -333,12 +337,8 @@ def test_warm_rows_reach_the_cold_optimum_in_fewer_qps():
     # 20-robot jam, the same commands as a filter that starts each tick from the violated
     # rows alone (up to the solver's tolerance: the wheel rows are met to ~1e-9), in about
     # half the QPs (one round a tick instead of two)
-    rng = np.random.default_rng(5)
     m = 20
-    k = np.arange(m)
-    xy = 1.1 * D * np.column_stack((k % 8, k // 8))
-    poses = np.column_stack((xy, rng.uniform(-np.pi, np.pi, m)))
-    goals = xy[::-1] + 0.5 * D
+    poses, goals = jam(m, 1.1 * D)
     warm, cold = make(m), make(m)
     for _ in range(60):
         cmd = go_to_goal(poses, goals)
