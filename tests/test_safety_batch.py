@@ -10,7 +10,7 @@ import pytest
 
 from coopsim.control.safety_batch import SafetyBatch, batch_of
 from coopsim.model.chained import unicycle_arc_step
-from test_safety import circle, go_to_goal, make
+from test_safety import V_MAX, D, circle, go_to_goal, make
 
 VARIANTS = [
     dict(),
@@ -59,3 +59,27 @@ def test_only_filters_of_one_small_m_are_batched():
     assert batch_of([make(40), make(40)]) is None  # the k-d tree path: their own loop
     with pytest.raises(ValueError, match="one number of robots"):
         SafetyBatch([make(5), make(4)])
+
+
+def test_a_tick_let_through_ends_warm_rows_as_alone():
+    # a filter's first round starts from the rows that bound its last tick (warm rows);
+    # a tick the batch lets through is a tick without them, as the filter's own fast path
+    # is, or the next QP holds stale rows and differs from the run alone in the last bit
+    th = 0.3
+    ahead = 1.05 * D * np.array([np.cos(th), np.sin(th)])
+
+    def pair(y: float) -> list:  # two robots 1.05 D apart, facing each other
+        return [[0.0, y, th], [ahead[0], y + ahead[1], th + np.pi]]
+
+    close = np.array(pair(0.0) + pair(200.0))
+    apart = close.copy()
+    apart[[1, 3], :2] += 100 * D
+    towards = np.tile([0.9 * V_MAX, 0.1], (4, 1))
+    away = np.array([[-0.5 * V_MAX, 0.2], [-0.5 * V_MAX, -0.3], *towards[2:]])
+    alone, batch = make(4), SafetyBatch([make(4)])
+    for poses, cmd in ((close, towards), (apart, 0.0 * towards), (close, away)):
+        out = batch.filter(poses[None], cmd[None], np.ones(1, dtype=bool))[0]
+        np.testing.assert_array_equal(out, alone.filter(poses, cmd))
+    assert out[:2].tobytes() == away[:2].tobytes()  # the pair moving apart: not solved
+    assert batch.ticks[0] == 1  # the middle tick went through the pass
+    assert alone.stats()["qp_solves"] == batch.filters[0].stats()["qp_solves"] == 2

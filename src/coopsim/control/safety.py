@@ -228,8 +228,9 @@ class SafetyFilter:
         self._verlet = None  # the k-d tree path's candidate pairs and where they were found
         self._eye = {}  # the QP's Hessian (identity) by size, read-only to DAQP
         self._no_robot = np.full(self.m, -1)
-        # the pair rows binding at the last tick's solution, by pair key i m + j: the next
-        # tick's first round starts from them (warm rows), or None
+        # (tick, keys): the pair rows binding at that tick's solution, by pair key i m + j;
+        # the first round of the next tick, and of no later one, starts from them (warm
+        # rows), or None
         self._warm = None
         self.shared = None  # (SafetyBatch, run): it counts this run's fast-path ticks
         if self.arena is not None:
@@ -251,7 +252,6 @@ class SafetyFilter:
         self._ticks += 1
         if tick is None:  # the fast path
             out = cmd.copy()
-            self._warm = None
         else:
             out = self._solve_tick(cmd, tick)
             d = out - cmd
@@ -451,8 +451,10 @@ class SafetyFilter:
         u = tick.u.copy()
         rows = tick.violated.copy()
         key = i * self.m + j
-        if self._warm is not None:  # warm rows: last tick's binding pairs still kept
-            rows |= np.isin(key, self._warm, assume_unique=True)
+        now = self._seen()  # this tick's number (1, 2, ...) among every tick of the run
+        warm = self._warm
+        if warm is not None and warm[0] == now - 1:  # the last tick's binding pairs
+            rows |= np.isin(key, warm[1], assume_unique=True)
         stopped = np.zeros(self.m, dtype=bool)
         solved = np.zeros(self.m, dtype=bool)
         todo = tick.flagged.copy()
@@ -480,7 +482,7 @@ class SafetyFilter:
             todo[i[new]] = todo[j[new]] = True
         self._rounds = max(self._rounds, round_ + 1)
         # binding rows: at (or within rounding of) equality at the solution
-        self._warm = key[rows & (slack <= WARM_TOL * (1.0 + np.abs(tick.alpha)))]
+        self._warm = (now, key[rows & (slack <= WARM_TOL * (1.0 + np.abs(tick.alpha)))])
         out = cmd.copy()
         done = solved.nonzero()[0]
         w = tick.e[done].conj() * u[done]
@@ -581,6 +583,15 @@ class SafetyFilter:
 
     # --- statistics ------------------------------------------------------------------
 
+    def _seen(self) -> int:
+        """Ticks seen so far: this filter's own and those a SafetyBatch let through for
+        this run without calling it (a fast-path tick there ends warm rows as one here
+        does, so that a run in a batch is solved exactly as alone)."""
+        if self.shared is None:
+            return self._ticks
+        batch, b = self.shared
+        return self._ticks + int(batch.ticks[b])
+
     def _reset_stats(self) -> None:
         self._ticks = self._changed = self._solves = self._failures = 0
         self._fallbacks = self._stopped = self._rounds = 0
@@ -599,10 +610,9 @@ class SafetyFilter:
         qp_rounds_max: the most lazy-row rounds one tick needed (:meth:`_solve_tick`).
         fallbacks: ticks some robots were stopped; stopped_robot_ticks: robots x ticks.
         """
-        ticks, min_h, filter_time = self._ticks, self._min_h, self._filter_time
-        if self.shared is not None:  # the ticks a SafetyBatch let through for this run
+        ticks, min_h, filter_time = self._seen(), self._min_h, self._filter_time
+        if self.shared is not None:  # what a SafetyBatch let through for this run
             batch, b = self.shared
-            ticks += int(batch.ticks[b])
             min_h = min(min_h, float(batch.min_h[b]))
             filter_time += float(batch.time[b])
         d = None if math.isinf(min_h) else math.sqrt(min_h) * self.scale
