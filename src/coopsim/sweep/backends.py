@@ -276,18 +276,19 @@ def probe_address(address: str, timeout: float = PROBE_S) -> None:
     if why is not None:
         raise ConfigError(
             "--address",
-            f"no Ray cluster answers at {host}:{port}: something listens there but it is "
-            f"not a Ray cluster's GCS ({why})",
+            f"no Ray cluster answers at {host}:{port}: something listens there but it did "
+            f"not answer as a Ray cluster's GCS ({why})",
             value=address,
             hint=hint,
         )
 
 
 # Run in a child process: Ray's GCS client aborts its process (a failed C++ check, exit 1,
-# no Python exception) in some configurations, e.g. Ray >= 2.5x with token authentication
-# on by default and no token on this machine. The child turns authentication off for its
-# one call, so that it asks the server for the cluster's id whatever this machine's token
-# setting is; a cluster that wants a token still answers (with an authentication error).
+# no Python exception) in some configurations, e.g. Ray 2.61 with token authentication on
+# by default and no token on this machine. The child turns authentication off for its one
+# call, so that it asks the server for the cluster's id whatever this machine's token
+# setting is; a cluster that wants a token should answer with an authentication error,
+# taken as an answer (not tried against such a cluster).
 _GCS_PROBE = """
 import sys
 try:
