@@ -903,3 +903,26 @@ def test_set_keys_must_be_dotted_keys():
         apply_overrides({"name": "x"}, ["controller..gamma=1"])
     with pytest.raises(ConfigError, match="a scenario must be a mapping"):
         apply_overrides([1, 2], ["a=1"])
+
+
+def test_a_sigterm_swallowed_in_a_finaliser_is_sent_again():
+    # a SIGTERM that lands in a finaliser or an import lock's callback raises Terminated
+    # where Python ignores it ("Exception ignored in ..."); main()'s unraisable hook sends
+    # the signal again, so that it stops the command (seen once in CI: delay-margin hung)
+    from coopsim import cli
+
+    class Finalised:
+        def __del__(self):
+            cli._on_sigterm(signal.SIGTERM, None)
+
+    saved_hook, saved = sys.unraisablehook, signal.getsignal(signal.SIGTERM)
+    sys.unraisablehook = cli._redeliver(saved_hook)
+    try:
+        with pytest.raises(cli.Terminated):
+            Finalised()  # dropped at once: its __del__ raises, Python ignores it
+            for _ in range(200):
+                time.sleep(0.01)  # the signal sent again arrives
+    finally:
+        sys.unraisablehook = saved_hook
+        signal.signal(signal.SIGTERM, saved)
+        cli._stopped_by.clear()

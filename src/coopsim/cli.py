@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -197,6 +198,28 @@ def _on_sigterm(signum, frame) -> None:
     raise Terminated(CAUSES["SIGTERM"])
 
 
+def _redeliver(previous):
+    """An unraisable hook: a Terminated (or KeyboardInterrupt) that Python swallowed,
+    because the signal arrived inside a finaliser or an import lock's callback ("Exception
+    ignored in ..."), is sent again, so that it is raised where it can stop the command;
+    anything else goes to ``previous``."""
+
+    def hook(unraisable) -> None:
+        exc = unraisable.exc_value
+        if not isinstance(exc, KeyboardInterrupt):
+            previous(unraisable)
+            return
+        sent = signal.SIGINT
+        if isinstance(exc, Terminated):
+            signal.signal(signal.SIGTERM, _on_sigterm)
+            sent = signal.SIGTERM
+        # from a thread, a little later: sent from here, it would be raised in this hook,
+        # where it is ignored again
+        threading.Timer(0.05, os.kill, (os.getpid(), sent)).start()
+
+    return hook
+
+
 def record_signal(*folders: Path) -> None:
     """Name the signal in the ``cause`` of the interrupted runs in ``folders`` (their
     summary.json, and comparison.json): the loop writes SIGINT's cause for any
@@ -233,6 +256,9 @@ def main(argv: list[str] | None = None) -> int:
     _stopped_by.clear()
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
+    unraisable = sys.unraisablehook
+    if main_thread:
+        sys.unraisablehook = _redeliver(unraisable)
     try:
         code = handlers[args.command](args)
     except CoopsimError as exc:
@@ -243,6 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if main_thread:  # None: a handler not set from Python; put the default back
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+            sys.unraisablehook = unraisable
     if code == EXIT_INTERRUPTED:  # the outputs so far are written
         stopped_by = (_stopped_by or ["SIGINT"])[-1]
         print(f"coopsim: {CAUSES[stopped_by]}", file=sys.stderr)
