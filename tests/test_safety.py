@@ -353,6 +353,31 @@ def test_warm_rows_reach_the_cold_optimum_in_fewer_qps():
     assert warm.stats()["qp_solves"] < 0.7 * cold.stats()["qp_solves"]
 
 
+def test_each_qp_carries_its_rows_absolute_sums(monkeypatch):
+    # the solution check's tolerance scales with each row's sum of |entries|, which the
+    # QP carries from its build: equal to the dense A's, in a jam and with stopped robots
+    built = []
+    build = SafetyFilter._build
+
+    def spy(self, *args):
+        qp = build(self, *args)
+        built.append(qp)
+        return qp
+
+    monkeypatch.setattr(SafetyFilter, "_build", spy)
+    m = 20
+    poses, goals = jam(m, 1.1 * D)
+    filt = make(m)
+    for _ in range(5):
+        cmd = go_to_goal(poses, goals)
+        poses = unicycle_arc_step(poses, filt.filter(poses, cmd), DT)
+    overlap = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.5], [-1.2 * D, 0.0, 0.0]])
+    make(3).filter(overlap, np.full((3, 2), [V_MAX * 0.5, 0.0]))  # a stopped pair
+    assert any(qp.pairs > 0 and qp.A.shape[1] < 6 for qp in built[-2:])  # robot 2 alone
+    for qp in built:
+        np.testing.assert_allclose(qp.row_abs, np.abs(qp.A).sum(axis=1), rtol=1e-15)
+
+
 def test_a_far_component_keeps_its_command_while_another_binds():
     filt = make(4)
     poses = np.array([[0, 0, 0.0], [1.05 * D, 0, np.pi], [200, 0, 0.0], [200, 40, 0.0]])

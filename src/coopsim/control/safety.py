@@ -134,6 +134,7 @@ class SafetyQP:
     stacked_lower: np.ndarray
     stacked_upper: np.ndarray
     walls: bool  # lb, ub are wall bounds (else +-1e30, DAQP's infinity)
+    row_abs: np.ndarray  # each row's sum of |entries| of A
 
 
 class SafetyFilter:
@@ -394,24 +395,31 @@ class SafetyFilter:
         # column: its end of the row is fixed at u = 0)
         Ac = A.view(complex)
         r = np.arange(npairs)
+        n = 2 * na
+        # each row's sum of |entries| (the scale of the solution check's tolerance), from
+        # the row's few entries rather than a pass over the dense A
+        row_abs = np.empty(npairs + n)
+        pair_abs = np.abs(dp2.view(float)).reshape(npairs, 2).sum(axis=1)
         if not stopped.any():  # a row's other end is in its component: a member
             Ac[r, a] = dp2
             Ac[r, b] = -dp2
+            np.multiply(pair_abs, 2.0, out=row_abs[:npairs])
         else:
             for end, coef in ((a, dp2), (b, -dp2)):
                 free = end >= 0
                 Ac[r[free], end[free]] = coef[free]
+            np.multiply(pair_abs, (a >= 0).astype(float) + (b >= 0), out=row_abs[:npairs])
         # wheel rows: r w_L,R = scale v1 -/+ half_track v2 with v1 + i l v2 = e^{-i th} u,
         # i.e. (scale c + bl s, scale s - bl c) and (scale c - bl s, scale s + bl c): as
         # complex entries scale e +/- bl (-i e), each part rounded as written out
         e = tick.e[robots]
         se, je = self.scale * e, self._b_over_l * (-1j * e)
-        wheel = Ac[npairs:].reshape(na, 2, na)  # robot k's left and right rows
-        k = np.arange(na)
-        wheel[k, 0, k] = se + je
-        wheel[k, 1, k] = se - je
+        entries = np.empty((na, 2), dtype=complex)  # robot k's left and right row entry
+        np.add(se, je, out=entries[:, 0])
+        np.subtract(se, je, out=entries[:, 1])
+        Ac[npairs:].reshape(na, 2, na)[np.arange(na), :, np.arange(na)] = entries
+        row_abs[npairs:] = np.abs(entries.view(float)).reshape(n, 2).sum(axis=1)
         # the bounds as DAQP takes them: the box on x, then the rows
-        n = 2 * na
         stacked_lower, stacked_upper = np.empty(n + npairs + n), np.empty(n + npairs + n)
         stacked_lower.fill(-self._wheel_lim)
         stacked_upper.fill(self._wheel_lim)
@@ -438,6 +446,7 @@ class SafetyFilter:
             stacked_lower,
             stacked_upper,
             tick.hi is not None,
+            row_abs,
         )
 
     def _solve_tick(self, cmd: np.ndarray, tick: _Tick) -> np.ndarray:
@@ -453,8 +462,12 @@ class SafetyFilter:
         key = i * self.m + j
         now = self._seen()  # this tick's number (1, 2, ...) among every tick of the run
         warm = self._warm
-        if warm is not None and warm[0] == now - 1:  # the last tick's binding pairs
-            rows |= np.isin(key, warm[1], assume_unique=True)
+        if warm is not None and warm[0] == now - 1 and warm[1].size:  # last tick's binding
+            # pairs; warm keys are sorted (a subset of sorted keys), so a binary search finds
+            # them (np.isin sorts both sides: ~100 us a tick at 50 robots, this ~10)
+            at = np.searchsorted(warm[1], key)
+            np.minimum(at, warm[1].size - 1, out=at)
+            rows |= warm[1][at] == key
         stopped = np.zeros(self.m, dtype=bool)
         solved = np.zeros(self.m, dtype=bool)
         todo = tick.flagged.copy()
@@ -654,7 +667,7 @@ class _Tick:
 def _violation(qp: SafetyQP, x: np.ndarray) -> float:
     """How far ``x`` is outside the rows and bounds, beyond a relative tolerance."""
     ax = qp.A @ x
-    scale = 1.0 + np.abs(qp.A).sum(axis=1) * (1.0 + np.abs(x).max())
+    scale = 1.0 + qp.row_abs * (1.0 + np.abs(x).max())
     tol = FEASIBILITY_TOL * scale
     over = float((np.maximum(qp.lower - ax, ax - qp.upper) - tol).max(initial=-1.0))
     if not qp.walls:  # no box: x is finite (checked) and the bounds are +-1e30
