@@ -353,9 +353,10 @@ def test_warm_rows_reach_the_cold_optimum_in_fewer_qps():
     assert warm.stats()["qp_solves"] < 0.7 * cold.stats()["qp_solves"]
 
 
-def test_each_qp_carries_its_rows_absolute_sums(monkeypatch):
-    # the solution check's tolerance scales with each row's sum of |entries|, which the
-    # QP carries from its build: equal to the dense A's, in a jam and with stopped robots
+def test_each_qp_carries_its_rows_sizes(monkeypatch):
+    # the solution check's tolerance scales with each row's size, which the QP carries
+    # from its build: between the dense A's row sum of |entries| and sqrt 2 times it, in a
+    # jam and with stopped robots (whose end of a row has no entry)
     built = []
     build = SafetyFilter._build
 
@@ -375,7 +376,9 @@ def test_each_qp_carries_its_rows_absolute_sums(monkeypatch):
     make(3).filter(overlap, np.full((3, 2), [V_MAX * 0.5, 0.0]))  # a stopped pair
     assert any(qp.pairs > 0 and qp.A.shape[1] < 6 for qp in built[-2:])  # robot 2 alone
     for qp in built:
-        np.testing.assert_allclose(qp.row_abs, np.abs(qp.A).sum(axis=1), rtol=1e-15)
+        l1 = np.abs(qp.A).sum(axis=1)
+        assert (l1 <= qp.row_size * (1 + 1e-12)).all()
+        assert (qp.row_size <= np.sqrt(2.0) * l1 * (1 + 1e-12)).all()
 
 
 def test_a_far_component_keeps_its_command_while_another_binds():

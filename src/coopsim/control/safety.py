@@ -134,7 +134,7 @@ class SafetyQP:
     stacked_lower: np.ndarray
     stacked_upper: np.ndarray
     walls: bool  # lb, ub are wall bounds (else +-1e30, DAQP's infinity)
-    row_abs: np.ndarray  # each row's sum of |entries| of A
+    row_size: np.ndarray  # each row's size: between its sum of |entries| and sqrt 2 times it
 
 
 class SafetyFilter:
@@ -221,6 +221,13 @@ class SafetyFilter:
             self._wheel_lim / self.scale, abs(self.projection) * self._wheel_lim / half_track
         )
         self._b_over_l = float(half_track) / self.projection  # m per unit
+        # every wheel row's size for the solution check (_build): one entry of modulus
+        # |scale e -/+ i bl e| = hypot(scale, bl), times sqrt 2
+        self._wheel_row_size = math.sqrt(2.0) * math.hypot(self.scale, self._b_over_l)
+        self._wheel_coef = np.array(
+            [complex(self.scale, -self._b_over_l), complex(self.scale, self._b_over_l)]
+        )
+        self._wheel_flat = {}  # the wheel entries' flat positions in A (complex) by robots
         self._w_of_cmd = np.array([1.0, 1j * self.projection])  # v1 + i l v2 = cmd @ this
         if self.m <= DENSE_PAIRS_UP_TO:
             self._dense = np.triu_indices(self.m, 1)
@@ -325,9 +332,10 @@ class SafetyFilter:
         # rows. |dh/dt| <= 4 |dp| u_max for any u within the wheel limits, so where
         # alpha(h) exceeds that (with 1 % to spare) the row holds whatever the robots do.
         # (A law beyond its wheel limits may violate such a row: its robot is flagged.)
-        keep = ((alpha < (4.04 * self._u_max) * np.sqrt(d2)) & near).nonzero()[0]
+        dist = np.sqrt(d2)
+        keep = ((alpha < (4.04 * self._u_max) * dist) & near).nonzero()[0]
         i, j = i[keep], j[keep]
-        return _Tick(e, u, i, j, dp[keep], alpha[keep], hi, lo, bad, bad_pair[keep])
+        return _Tick(e, u, i, j, dp[keep], dist[keep], alpha[keep], hi, lo, bad, bad_pair[keep])
 
     def _pairs(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Candidate pairs (i < j, sorted) for more than DENSE_PAIRS_UP_TO robots at safety
@@ -335,16 +343,13 @@ class SafetyFilter:
         k-d tree and kept until a point has moved a quarter neighbourhood since, so that
         every pair now within the neighbourhood is among them (the k-d tree each tick cost
         more than the pair arithmetic at 50 robots)."""
-        xy = p.view(float).reshape(self.m, 2)
         skin = 0.5 * self.neighbourhood
-        if self._verlet is not None:
-            moved = xy - self._verlet[2]
-            moved *= moved
-            if (moved[:, 0] + moved[:, 1]).max() <= (0.5 * skin) ** 2:
-                return self._verlet[0], self._verlet[1]
+        if self._verlet is not None and np.abs(p - self._verlet[2]).max() <= 0.5 * skin:
+            return self._verlet[0], self._verlet[1]
+        xy = p.view(float).reshape(self.m, 2)
         found = cKDTree(xy).query_pairs(self.neighbourhood + skin, output_type="ndarray")
         i, j = found[np.lexsort((found[:, 1], found[:, 0]))].T
-        self._verlet = (i, j, xy.copy())
+        self._verlet = (i, j, p.copy())
         return i, j
 
     def _labels(self, tick: _Tick, rows: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -396,29 +401,32 @@ class SafetyFilter:
         Ac = A.view(complex)
         r = np.arange(npairs)
         n = 2 * na
-        # each row's sum of |entries| (the scale of the solution check's tolerance), from
-        # the row's few entries rather than a pass over the dense A
-        row_abs = np.empty(npairs + n)
-        pair_abs = np.abs(dp2.view(float)).reshape(npairs, 2).sum(axis=1)
+        # each row's size for the solution check's tolerance: sqrt 2 times the sum of its
+        # complex entries' moduli, within sqrt 2 above the sum of |entries| of A's row
+        # (|re| + |im| <= sqrt 2 |z|), from quantities at hand rather than a pass over A:
+        # a pair row's entries are +-2 dp, |dp| the pair's distance
+        row_size = np.empty(npairs + n)
         if not stopped.any():  # a row's other end is in its component: a member
             Ac[r, a] = dp2
             Ac[r, b] = -dp2
-            np.multiply(pair_abs, 2.0, out=row_abs[:npairs])
+            np.multiply(tick.dist[sel], 4.0 * math.sqrt(2.0), out=row_size[:npairs])
         else:
             for end, coef in ((a, dp2), (b, -dp2)):
                 free = end >= 0
                 Ac[r[free], end[free]] = coef[free]
-            np.multiply(pair_abs, (a >= 0).astype(float) + (b >= 0), out=row_abs[:npairs])
+            ends = (a >= 0).astype(float) + (b >= 0)
+            np.multiply(tick.dist[sel], 2.0 * math.sqrt(2.0) * ends, out=row_size[:npairs])
+        row_size[npairs:] = self._wheel_row_size
         # wheel rows: r w_L,R = scale v1 -/+ half_track v2 with v1 + i l v2 = e^{-i th} u,
         # i.e. (scale c + bl s, scale s - bl c) and (scale c - bl s, scale s + bl c): as
-        # complex entries scale e +/- bl (-i e), each part rounded as written out
-        e = tick.e[robots]
-        se, je = self.scale * e, self._b_over_l * (-1j * e)
-        entries = np.empty((na, 2), dtype=complex)  # robot k's left and right row entry
-        np.add(se, je, out=entries[:, 0])
-        np.subtract(se, je, out=entries[:, 1])
-        Ac[npairs:].reshape(na, 2, na)[np.arange(na), :, np.arange(na)] = entries
-        row_abs[npairs:] = np.abs(entries.view(float)).reshape(n, 2).sum(axis=1)
+        # complex entries e (scale -/+ i bl), one complex product each, at robot k's row
+        # pairs + 2k (left), + 1 (right), column k: flat positions cached by na
+        entries = tick.e[robots, None] * self._wheel_coef  # (na, 2)
+        flat = self._wheel_flat.get(na)
+        if flat is None:
+            k = np.arange(na)[:, None]
+            flat = self._wheel_flat[na] = ((2 * k + np.arange(2)) * na + k).ravel()
+        Ac.reshape(-1)[npairs * na + flat] = entries.reshape(-1)
         # the bounds as DAQP takes them: the box on x, then the rows
         stacked_lower, stacked_upper = np.empty(n + npairs + n), np.empty(n + npairs + n)
         stacked_lower.fill(-self._wheel_lim)
@@ -446,7 +454,7 @@ class SafetyFilter:
             stacked_lower,
             stacked_upper,
             tick.hi is not None,
-            row_abs,
+            row_size,
         )
 
     def _solve_tick(self, cmd: np.ndarray, tick: _Tick) -> np.ndarray:
@@ -657,6 +665,7 @@ class _Tick:
     i: np.ndarray  # (P,) the pairs that get a row (near, not implied by the wheel rows)
     j: np.ndarray
     dp: np.ndarray  # (P,) p_i - p_j
+    dist: np.ndarray  # (P,) |p_i - p_j|
     alpha: np.ndarray  # (P,) alpha(h) of the pair: the row is 2 dp.(u_i - u_j) >= -alpha
     hi: np.ndarray | None  # (m, 2) wall bounds on u (None: no arena)
     lo: np.ndarray | None
@@ -667,7 +676,7 @@ class _Tick:
 def _violation(qp: SafetyQP, x: np.ndarray) -> float:
     """How far ``x`` is outside the rows and bounds, beyond a relative tolerance."""
     ax = qp.A @ x
-    scale = 1.0 + qp.row_abs * (1.0 + np.abs(x).max())
+    scale = 1.0 + qp.row_size * (1.0 + np.abs(x).max())
     tol = FEASIBILITY_TOL * scale
     over = float((np.maximum(qp.lower - ax, ax - qp.upper) - tol).max(initial=-1.0))
     if not qp.walls:  # no box: x is finite (checked) and the bounds are +-1e30
