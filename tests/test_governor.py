@@ -99,6 +99,11 @@ def test_variable_governor_keeps_the_path_within_order_dt():
     # the wheel targets stayed within the margin of the limit
     w = d1.arrays["cmd"] @ IK.T
     assert np.abs(w).max() <= 0.9 * LIMIT * (1 + 1e-9)
+    # the clock lands on the duration: the last tick's lambda is cut to reach it, no more
+    for d in (d1, d2):
+        s, lam = d.arrays["s"], d.arrays["lam"]
+        assert s[-1] == pytest.approx(15.0, abs=1e-12) and s[-2] < 15.0
+        assert lam[-1] < lam[-2] and (np.diff(s) > 0).all()
 
 
 def test_governor_errors_name_the_field(capsys):

@@ -40,6 +40,11 @@ class Clock:
         self._sum = np.zeros(self.B)
 
     @property
+    def max_rate(self) -> float:
+        """An upper bound on lambda over every run and tick."""
+        return float(self._rate.max())
+
+    @property
     def fixed_rate(self) -> np.ndarray | None:
         """lambda (B,) if it is the same every tick (then the loop keeps s on the grid
         k lambda dt exactly), else None."""
@@ -118,6 +123,11 @@ class Governor(Clock):
     @property
     def fixed_rate(self) -> None:
         return None
+
+    @property
+    def max_rate(self) -> float:
+        """An upper bound on lambda: 1 / kappa, or the floor where that is higher."""
+        return max(float(self._rate.max()), float(self._floor.max()))
 
     def rate(self, cmd: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
         w = cmd @ self._ikt  # (B, m, 2) wheel-rate targets

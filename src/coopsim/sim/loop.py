@@ -211,6 +211,13 @@ class Loop:
         self._none.setflags(write=False)
         self._bound_min = float(self.bound.min())
         self._grid = self._rate is not None  # s on the fixed-rate grid
+        # A Python bound on every run's clock: s_hi >= max s, advanced by max lambda dt
+        # a tick. Off the grid, while s_hi is two steps short of the shortest duration no
+        # run can reach its duration this tick, and both the landing on the duration and
+        # the test for it are skipped (each a few numpy calls a tick).
+        self._s_hi = 0.0
+        self._s_step = self.dt * max(1.0, clock.max_rate if clock is not None else 1.0)
+        self._s_far = float(self.duration.min()) * (1 - 1e-12) - 2.0 * self._s_step
         self.faults = faults
         self._fault_tick = NEVER if faults is None else faults.next_tick
         self._stopped: np.ndarray | None = None  # (B, m) robots whose command is zero
@@ -318,7 +325,7 @@ class Loop:
                 law = cmd
                 if self.clock is not None:
                     lam = self.clock.rate(cmd, active)
-                    if not self._grid:  # land on the duration
+                    if not self._grid and self._s_hi > self._s_far:  # land on the duration
                         lam = np.minimum(lam, np.maximum((self.duration - s) / self.dt, 0.0))
                     cmd = lam[:, None, None] * cmd
             if self._safety_batch is not None:
@@ -355,11 +362,14 @@ class Loop:
         self.k = k + 1
         if command is not None:  # a user command breaks the constant-rate grid
             self._grid = False
+        self._s_hi += self._s_step  # on the grid too: a user command may leave it
         if self._grid:
             s_new = self.k * (self._rate * self.dt)
         else:
             s_new = s + lam * self.dt
         self.s = s_new if self._all_on else np.where(active, s_new, s)
+        if not self._grid and self._s_hi <= self._s_far:  # no clock near its duration
+            return
         due = self._due()
         if due is self._none:
             return
