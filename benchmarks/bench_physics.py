@@ -18,11 +18,21 @@ and prints overhead = plant / raw (against the faster raw variant), the real-tim
 
 ``--wheel-layer`` times instead the whole dynamic closed loop (coopsim.Simulation: law,
 comms, governor, filter, plant) of m robots converging to a formation from a grid, with
-the governor and the safety filter on against both off, one run each (targets: at most
-1.5x at 5 robots, 1.2x at 50; cost per robot at 200 within 1.3x of that at 5), and the
-QP solve time and the whole filter's time per tick. Every time is the best of
-``--repeats`` runs (the machine is shared); the plain run, short without a governor, the
-best of max(5, 3 repeats). Run:
+the governor and the safety filter on, per control tick, against two loops with both off:
+
+  path     the same path: the commands the governed run's plant held, replayed through
+           ``Simulation.step(command)`` with both off, retrace its path bit for bit, so
+           MuJoCo steps the same states; the law runs each tick too, its result unused
+           (the loops differ by the layer alone). The targets are taken here.
+  off      the plain run of the scenario: its own, shorter path, on which the robots do
+           not jam. MuJoCo steps the jam's states more slowly (at 50 robots ~10-15 % a
+           tick, with the same 150 wheel-ground contacts and none between robots; the
+           cause is not traced), so on / off holds that physics besides the layer.
+
+Targets: at most 1.5x at 5 robots, 1.2x at 50; cost per robot at 200 within 1.3x of that
+at 5. Also the QP solve time and the whole filter's time per tick. Every time is the best
+of ``--repeats`` runs (the machine is shared); the plain run, short without a governor,
+the best of max(5, 3 repeats). Run:
 
     .venv/bin/python benchmarks/bench_physics.py [--seconds 10] [--repeats 3] [--wheel-layer]
 """
@@ -149,7 +159,8 @@ def formation_scenario(m: int, seconds: float) -> dict:
     }
 
 
-def time_wheel_layer(m: int, seconds: float, on: bool) -> tuple[float, dict]:
+def time_wheel_layer(m: int, seconds: float, on: bool):
+    """(wall s, summary, the Simulation) of one run, governor and filter on or off."""
     from coopsim.config import parse_scenario
     from coopsim.simulation import Simulation
 
@@ -158,15 +169,43 @@ def time_wheel_layer(m: int, seconds: float, on: bool) -> tuple[float, dict]:
     data["safety"] = {"enabled": on}
     sim = Simulation(parse_scenario(data), mode="dynamic", check=False)
     res = sim.run()
-    return res.wall_time, res.summary
+    return res.wall_time, res.summary, sim
+
+
+def time_same_path(m: int, governed) -> tuple[float, bool]:
+    """(wall s, same path) of the loop without governor and filter driven by the commands
+    the ``governed`` run's plant held (``Simulation.step(command)``, tick by tick): the
+    robots retrace that run's path, bit for bit (checked: the final states compared), so
+    MuJoCo steps the same states. The law still runs each tick, on what the tick sensed,
+    through the calls ``Loop.act`` makes (its result unused: the built-in laws keep no
+    state), so that the two loops differ by the layer alone."""
+    from coopsim.config import parse_scenario
+    from coopsim.simulation import Simulation
+
+    cmds = governed.trajectory()["cmd"]
+    ticks = len(cmds)
+    data = formation_scenario(m, (ticks + 1) * governed.built.dt)
+    data["governor"] = {"enabled": False}
+    data["safety"] = {"enabled": False}
+    sim = Simulation(parse_scenario(data), mode="dynamic", check=False)
+    step, loop = sim.step, sim._loop
+    ctl, agents = loop.controller, loop.agents
+    t0 = time.perf_counter()
+    for c in cmds:
+        sensed = loop.sense()  # the tick's own sense (act reuses it)
+        agents.to_command(ctl.control(loop.s, sensed.q, sensed.r), sensed.q)
+        step(c)
+    wall = time.perf_counter() - t0
+    return wall, bool(np.array_equal(sim.state, governed.state))
 
 
 def wheel_layer(args) -> None:
     sizes = [m for m in args.sizes if m >= 5] or [5, 50, 200]
     print(f"dynamic closed loop, {args.seconds:g} s, governor + safety filter on vs off")
     print("per control tick (a governed run takes more ticks for the same controller time)")
-    print(f"{'m':>4} {'off us':>8} {'on us':>8} {'ratio':>6} {'us/robot on':>12} "
-          f"{'QP us/tick':>10} {'filter us':>9} {'changed':>8} {'status':>10}")  # fmt: skip
+    print(f"{'m':>4} {'on us':>8} {'path us':>8} {'ratio':>6} {'off us':>8} {'ratio':>6} "
+          f"{'us/robot on':>12} {'QP us/tick':>10} {'filter us':>9} {'changed':>8} "
+          f"{'status':>10}")  # fmt: skip
     per_robot, ratio = {}, {}
     for m in sizes:
         off_ticks = round(args.seconds / args.control_step)  # no governor: physical = controller
@@ -175,24 +214,30 @@ def wheel_layer(args) -> None:
         off_repeats = max(5, 3 * args.repeats)
         off = min(time_wheel_layer(m, args.seconds, False)[0] for _ in range(off_repeats))
         off /= off_ticks  # s per tick
-        best, summary = None, None
-        for _ in range(args.repeats):
-            wall, summ = time_wheel_layer(m, args.seconds, True)
+        best, summary, path, same = None, None, math.inf, True
+        for _ in range(args.repeats):  # the governed run, then the same path without it
+            wall, summ, sim = time_wheel_layer(m, args.seconds, True)
             if best is None or wall < best:
                 best, summary = wall, summ
+            t, ok = time_same_path(m, sim)
+            path, same = min(path, t), same and ok
         ticks = round(summary["t_end"] / args.control_step)  # the governed run ticks more
         sf = summary.get("safety", {})
         qp = 1e6 * (sf.get("solve_time_total_s") or 0.0) / max(ticks, 1)
         filt = 1e6 * (sf.get("filter_time_total_s") or 0.0) / max(ticks, 1)
         best /= max(ticks, 1)
-        ratio[m], per_robot[m] = best / off, 1e6 * best / m
+        path /= max(ticks, 1)
+        ratio[m], per_robot[m] = best / path, 1e6 * best / m
         changed, status = sf.get("changed_fraction", 0), summary["status"]
-        print(f"{m:>4} {1e6 * off:>8.0f} {1e6 * best:>8.0f} {ratio[m]:>6.2f} "
-              f"{per_robot[m]:>12.1f} {qp:>10.1f} {filt:>9.1f} "
-              f"{changed:>8.3f} {status:>10}")  # fmt: skip
+        print(f"{m:>4} {1e6 * best:>8.0f} {1e6 * path:>8.0f} {best / path:>6.2f} "
+              f"{1e6 * off:>8.0f} {best / off:>6.2f} {per_robot[m]:>12.1f} {qp:>10.1f} "
+              f"{filt:>9.1f} {changed:>8.3f} {status:>10}"
+              + ("" if same else "  (path differs!)"))  # fmt: skip
+    print("path: the same path without governor and filter (the first ratio, on / path);")
+    print("off: the plain run of the scenario, its own path (on / off)")
     for m, target in ((5, 1.5), (50, 1.2)):
         if m in ratio:
-            print(f"target on/off <= {target} at m={m}: {ratio[m]:.2f} "
+            print(f"target on/path <= {target} at m={m}: {ratio[m]:.2f} "
                   f"{'ok' if ratio[m] <= target else 'MISSED'}")  # fmt: skip
     if 5 in per_robot and 200 in per_robot:
         r = per_robot[200] / per_robot[5]
