@@ -177,8 +177,10 @@ def time_same_path(m: int, governed) -> tuple[float, bool]:
     the ``governed`` run's plant held (``Simulation.step(command)``, tick by tick): the
     robots retrace that run's path, bit for bit (checked: the final states compared), so
     MuJoCo steps the same states. The law still runs each tick, on what the tick sensed,
-    through the calls ``Loop.act`` makes (its result unused: the built-in laws keep no
-    state), so that the two loops differ by the layer alone."""
+    as ``Loop.act`` calls it (its result unused: the built-in laws keep no state); the
+    command's map to the chained inputs (58) that ``act`` makes for a given command
+    stands in for the law's map back to (v1, v2) (the same few operations), so that the
+    two loops differ by the layer alone."""
     from coopsim.config import parse_scenario
     from coopsim.simulation import Simulation
 
@@ -189,11 +191,11 @@ def time_same_path(m: int, governed) -> tuple[float, bool]:
     data["safety"] = {"enabled": False}
     sim = Simulation(parse_scenario(data), mode="dynamic", check=False)
     step, loop = sim.step, sim._loop
-    ctl, agents = loop.controller, loop.agents
+    control = loop.controller.control
     t0 = time.perf_counter()
     for c in cmds:
         sensed = loop.sense()  # the tick's own sense (act reuses it)
-        agents.to_command(ctl.control(loop.s, sensed.q, sensed.r), sensed.q)
+        control(loop.s, sensed.q, sensed.r)
         step(c)
     wall = time.perf_counter() - t0
     return wall, bool(np.array_equal(sim.state, governed.state))
