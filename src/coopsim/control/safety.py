@@ -472,7 +472,7 @@ class SafetyFilter:
         warm = self._warm
         if warm is not None and warm[0] == now - 1 and warm[1].size:  # last tick's binding
             # pairs; warm keys are sorted (a subset of sorted keys), so a binary search finds
-            # them (np.isin sorts both sides: ~100 us a tick at 50 robots, this ~10)
+            # them (np.isin sorted both lists each tick: ~30 us more a tick at 50 robots)
             at = np.searchsorted(warm[1], key)
             np.minimum(at, warm[1].size - 1, out=at)
             rows |= warm[1][at] == key
