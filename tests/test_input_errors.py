@@ -115,7 +115,9 @@ def test_extreme_numbers_are_clear_errors(capsys, rel, sets, expected):
 
 def test_a_tiny_control_step_does_not_hang_the_margin_search(capsys):
     """The sampled-data margin is searched over whole-step delays; at 1e-6 s steps that
-    would be 10^5+ polynomials: beyond MAX_SAMPLED_STEPS it is not computed."""
+    would be 10^5+ polynomials: beyond MAX_SAMPLED_STEPS it is not computed. (0.1 s of
+    duration: check's feasibility report runs the kinematic loop over the duration, 10^4
+    ticks here; over 1 s, 10^5 ticks took ~25 of the 30 s on a slow machine.)"""
     import time
 
     from coopsim.cli import main
@@ -123,7 +125,7 @@ def test_a_tiny_control_step_does_not_hang_the_margin_search(capsys):
     t0 = time.perf_counter()
     code = main(
         ["check", str(SCENARIOS / "paper" / "fig05_delay.yaml"), "--set", "control_step=1e-5",
-         "--set", "comms.delay=0.1", "--set", "duration=1"]
+         "--set", "comms.delay=0.1", "--set", "duration=0.1"]
     )  # fmt: skip
     assert code in (0, 2) and time.perf_counter() - t0 < 30
     assert "Traceback" not in capsys.readouterr().err
