@@ -25,9 +25,10 @@ the governor and the safety filter on, per control tick, against two loops with 
            MuJoCo steps the same states; the law runs each tick too, its result unused
            (the loops differ by the layer alone). The targets are taken here.
   off      the plain run of the scenario: its own, shorter path, on which the robots do
-           not jam. MuJoCo steps the jam's states more slowly (at 50 robots ~10-15 % a
-           tick, with the same 150 wheel-ground contacts and none between robots; the
-           cause is not traced), so on / off holds that physics besides the layer.
+           not jam. MuJoCo steps the jam's states more slowly (at 50 robots 1-17 % a
+           tick over four runs, with the same 150 wheel-ground contacts and none
+           between robots; the cause is not traced), so on / off holds that physics
+           besides the layer.
 
 Targets: at most 1.5x at 5 robots, 1.2x at 50; cost per robot at 200 within 1.3x of that
 at 5. Also the QP solve time and the whole filter's time per tick. Every time is the best
