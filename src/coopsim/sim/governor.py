@@ -56,7 +56,7 @@ class Clock:
         return self._count(self._rate.copy(), active)
 
     def _count(self, lam: np.ndarray, active: np.ndarray | None) -> np.ndarray:
-        if active is None or active.all():  # the same sums, in fewer operations
+        if active is None or np.count_nonzero(active) == active.size:  # the same sums, fewer ops
             self._ticks += 1
             self._sum += lam
             self._slowed += lam < 1.0
