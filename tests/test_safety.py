@@ -197,7 +197,10 @@ def test_the_verlet_list_holds_every_pair_within_the_neighbourhood():
     builds = 0
     for _ in range(200):
         before = filt._verlet
-        i, j = filt._pairs(p)
+        # headings 0: the safety points are p where (x, y) = p - l
+        poses = np.column_stack([p.real - filt.projection, p.imag, np.zeros(m)])
+        filt._evaluate(poses, np.zeros((m, 2)))
+        i, j = filt._verlet[:2]
         builds += filt._verlet is not before
         d = np.abs(p[:, None] - p[None, :])
         want = {(a, b) for a, b in zip(*np.nonzero(np.triu(d <= nb, 1)), strict=True)}

@@ -26,11 +26,10 @@ In the style of the Robotarium's unicycle barrier certificates (Wang, Ames, Eger
 - The QP. Minimise |u - u_law|^2 over the stacked u (2 per robot), subject to those rows;
   return (v1, v2) = (Re, Im / l) of e^{-i th} u.
 
-Per tick, :meth:`SafetyFilter.filter` finds the pairs within the neighbourhood radius
-(all pairs, vectorised, up to 32 robots; above, a Verlet list of the pairs within 1.5
-radii from ``scipy.spatial.cKDTree.query_pairs``, found again once a point has moved a
-quarter radius),
-evaluates every constraint at the law's command with numpy and, when all hold, returns
+Per tick, :meth:`SafetyFilter.filter` takes the candidate pairs (all pairs up to 32
+robots; above, a Verlet list of the pairs within 1.5 radii from
+``scipy.spatial.cKDTree.query_pairs``, found again once a point has moved a quarter
+radius), evaluates every constraint at the law's command and, when all hold, returns
 the command unchanged, bit for bit (the fast path: no QP). Otherwise:
 
 - Rows. A pair gets a row if it is within the neighbourhood and the wheel rows do not
@@ -88,7 +87,14 @@ parameters, and are divided by ``scale`` (metres per scenario unit, ``physics.sc
 here; ``arena``, the poses and v1 are scenario units, headings rad, v2 rad/s. Statistics
 report distances in metres.
 
-Imports: numpy and scipy, and the QP library (daqp); no mujoco.
+The arithmetic of a tick (the constraints, the QP's rows, the solution check, the map
+back to (v1, v2)) is compiled, in :mod:`coopsim.control.safety_kernels` (numba): as numpy
+it was ~100 calls a tick in a jam whose fixed cost, not their arithmetic, was the
+filter's time (at 50 robots, replaying a jam's inputs: 104 against 224 us a tick, the
+commands within 5e-15 of the numpy ones). The logic (lazy rows, components, batches,
+fallbacks) stays here, in numpy over robots and pairs.
+
+Imports: numpy, scipy, numba and the QP library (daqp); no mujoco.
 """
 
 from __future__ import annotations
@@ -101,6 +107,7 @@ import daqp
 import numpy as np
 from scipy.spatial import cKDTree
 
+from coopsim.control import safety_kernels as kernels
 from coopsim.errors import ConfigError
 
 DENSE_PAIRS_UP_TO = 32  # robots; above, the neighbourhood pairs come from a k-d tree
@@ -111,6 +118,8 @@ ONE_QP_UP_TO = 64  # robots: up to this many to solve, one QP holds them all (no
 WARM_TOL = 1e-6  # relative slack under which a row counts as binding (warm rows)
 MAX_ROUNDS = 20  # lazy-row rounds before one with every row (the full QP)
 _INF = 1e30  # DAQP's infinity
+_NO_POINTS = np.empty(0, dtype=complex)
+_NO_PAIRS = (np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64))
 CLASS_K = ("linear", "cubic")
 
 
@@ -227,15 +236,15 @@ class SafetyFilter:
         self._wheel_coef = np.array(
             [complex(self.scale, -self._b_over_l), complex(self.scale, self._b_over_l)]
         )
-        self._wheel_flat = {}  # the wheel entries' flat positions in A (complex) by robots
-        self._w_of_cmd = np.array([1.0, 1j * self.projection])  # v1 + i l v2 = cmd @ this
+        self._no_box = np.zeros((self.m, 2))  # kernels.build's box where there are no walls
         if self.m <= DENSE_PAIRS_UP_TO:
             self._dense = np.triu_indices(self.m, 1)
         else:
             self._dense = None
         self._verlet = None  # the k-d tree path's candidate pairs and where they were found
+        self._reach = 0.25 * self.neighbourhood  # how far a point may move before a new list
+        self._origin = np.zeros(self.m, dtype=complex)
         self._eye = {}  # the QP's Hessian (identity) by size, read-only to DAQP
-        self._no_robot = np.full(self.m, -1)
         # (tick, keys): the pair rows binding at that tick's solution, by pair key i m + j;
         # the first round of the next tick, and of no later one, starts from them (warm
         # rows), or None
@@ -299,58 +308,56 @@ class SafetyFilter:
         return poses, cmd
 
     def _evaluate(self, poses: np.ndarray, cmd: np.ndarray) -> _Tick | None:
-        """Every constraint at the law's command; None when all hold."""
-        e = np.exp(1j * poses[:, 2])
-        p = self.projection * e
-        p.real += poses[:, 0]
-        p.imag += poses[:, 1]
-        u = e * (cmd @ self._w_of_cmd)
-        i, j = self._pairs(p) if self._dense is None else self._dense
-        dp = p[i] - p[j]
-        d2 = dp.real * dp.real + dp.imag * dp.imag
-        if d2.size:
-            self._min_h = min(self._min_h, float(d2.min()))
-        alpha = self._alpha(d2 - self.distance**2, self.distance**2)
-        # dh/dt + alpha(h) at the law's command, >= 0 where the pair constraint holds
-        slack = 2.0 * (dp.conj() * (u[i] - u[j])).real + alpha
-        bad_pair = slack < 0.0
-        near = d2 <= self.neighbourhood**2  # the candidates reach a little farther
-        bad_pair &= near
-        rim = np.abs(cmd @ self._wheels)  # (m, 2) |r w_L|, |r w_R|
-        bad = np.maximum(rim[:, 0], rim[:, 1]) > self.wheel_check
+        """Every constraint at the law's command; None when all hold (kernels.evaluate:
+        the pair rows within the neighbourhood, the wheel rows; the walls here)."""
+        while True:
+            reach = self._reach
+            if self._dense is not None:
+                (i, j), since = self._dense, _NO_POINTS
+            elif self._verlet is not None:
+                i, j, since = self._verlet
+            else:  # no list yet: any point has moved beyond a negative reach
+                (i, j), since, reach = _NO_PAIRS, self._origin, -1.0
+            status, min_d2, p, e, u, bad, *kept = kernels.evaluate(
+                poses, cmd, i, j, since, reach, self.projection, self.distance**2,
+                self.gain, self.cubic, self.neighbourhood**2, self._wheels,
+                self.wheel_check, 4.04 * self._u_max,
+            )  # fmt: skip
+            if status != kernels.STALE:
+                break
+            self._find_pairs(p)
+        self._min_h = min(self._min_h, min_d2)
         if self.arena is not None:
             pw = p.view(float).reshape(self.m, 2)
             uw = u.view(float).reshape(self.m, 2)
             hi = self._alpha(self._wall_hi - pw, self.distance)
             lo = -self._alpha(pw - self._wall_lo, self.distance)
-            bad |= ((uw > hi) | (uw < lo)).any(axis=1)
+            walls = ((uw > hi) | (uw < lo)).any(axis=1)
+            if status == kernels.FAST and not walls.any():
+                return None
+            bad |= walls
+        elif status == kernels.FAST:
+            return None
         else:
             hi = lo = None
-        if not (np.count_nonzero(bad_pair) or np.count_nonzero(bad)):  # (0.2 against 0.7 us)
-            return None
-        # The pairs that get a row: within the neighbourhood and not implied by the wheel
-        # rows. |dh/dt| <= 4 |dp| u_max for any u within the wheel limits, so where
+        # The pairs that get a row (kept): within the neighbourhood and not implied by the
+        # wheel rows. |dh/dt| <= 4 |dp| u_max for any u within the wheel limits, so where
         # alpha(h) exceeds that (with 1 % to spare) the row holds whatever the robots do.
         # (A law beyond its wheel limits may violate such a row: its robot is flagged.)
-        dist = np.sqrt(d2)
-        keep = ((alpha < (4.04 * self._u_max) * dist) & near).nonzero()[0]
-        i, j = i[keep], j[keep]
-        return _Tick(e, u, i, j, dp[keep], dist[keep], alpha[keep], hi, lo, bad, bad_pair[keep])
+        i, j, dp, dist, alpha, violated = kept
+        return _Tick(e, u, i, j, dp, dist, alpha, hi, lo, bad, violated)
 
-    def _pairs(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Candidate pairs (i < j, sorted) for more than DENSE_PAIRS_UP_TO robots at safety
-        points p (m,) complex: a Verlet list, the pairs within 1.5 neighbourhoods found by a
-        k-d tree and kept until a point has moved a quarter neighbourhood since, so that
-        every pair now within the neighbourhood is among them (the k-d tree each tick cost
-        more than the pair arithmetic at 50 robots)."""
-        skin = 0.5 * self.neighbourhood
-        if self._verlet is not None and np.abs(p - self._verlet[2]).max() <= 0.5 * skin:
-            return self._verlet[0], self._verlet[1]
+    def _find_pairs(self, p: np.ndarray) -> None:
+        """The Verlet list for more than DENSE_PAIRS_UP_TO robots at safety points p (m,)
+        complex: the candidate pairs (i < j, sorted) within 1.5 neighbourhoods, from a k-d
+        tree, and p; they hold every pair within the neighbourhood until a point has moved
+        a quarter neighbourhood (``_reach``) since (kernels.evaluate checks; the k-d tree
+        each tick cost more than the pair arithmetic at 50 robots)."""
         xy = p.view(float).reshape(self.m, 2)
-        found = cKDTree(xy).query_pairs(self.neighbourhood + skin, output_type="ndarray")
+        reach = 1.5 * self.neighbourhood
+        found = cKDTree(xy).query_pairs(reach, output_type="ndarray")
         i, j = found[np.lexsort((found[:, 1], found[:, 0]))].T
-        self._verlet = (i, j, p.copy())
-        return i, j
+        self._verlet = (np.ascontiguousarray(i), np.ascontiguousarray(j), p.copy())
 
     def _labels(self, tick: _Tick, rows: np.ndarray, free: np.ndarray) -> np.ndarray:
         """The component labels of the graph of ``rows`` between ``free`` robots."""
@@ -385,75 +392,30 @@ class SafetyFilter:
     ) -> SafetyQP:
         """The QP over the robots in the mask ``members`` (whole components) with the pair
         rows in the mask ``rows`` that touch them; a pair's other robot is a member or one
-        of the ``stopped`` robots, whose u is fixed at 0."""
-        robots = members.nonzero()[0]
-        na = robots.size
-        local = self._no_robot.copy()  # -1: not in this QP
-        local[robots] = np.arange(na)
-        sel = rows & (members[tick.i] | members[tick.j])
-        a, b = local[tick.i[sel]], local[tick.j[sel]]
-        dp2 = 2.0 * tick.dp[sel]
-        npairs = a.size
-        A = np.zeros((npairs + 2 * na, 2 * na))
-        # A as complex (rows, na): robot k's columns (2k, 2k + 1) are one entry, so a pair
-        # row is 2 dp at its first robot and -2 dp at its second (a stopped robot has no
-        # column: its end of the row is fixed at u = 0)
-        Ac = A.view(complex)
-        r = np.arange(npairs)
-        n = 2 * na
-        # each row's size for the solution check's tolerance: sqrt 2 times the sum of its
-        # complex entries' moduli, within sqrt 2 above the sum of |entries| of A's row
-        # (|re| + |im| <= sqrt 2 |z|), from quantities at hand rather than a pass over A:
-        # a pair row's entries are +-2 dp, |dp| the pair's distance
-        row_size = np.empty(npairs + n)
-        if not stopped.any():  # a row's other end is in its component: a member
-            Ac[r, a] = dp2
-            Ac[r, b] = -dp2
-            np.multiply(tick.dist[sel], 4.0 * math.sqrt(2.0), out=row_size[:npairs])
-        else:
-            for end, coef in ((a, dp2), (b, -dp2)):
-                free = end >= 0
-                Ac[r[free], end[free]] = coef[free]
-            ends = (a >= 0).astype(float) + (b >= 0)
-            np.multiply(tick.dist[sel], 2.0 * math.sqrt(2.0) * ends, out=row_size[:npairs])
-        row_size[npairs:] = self._wheel_row_size
-        # wheel rows: r w_L,R = scale v1 -/+ half_track v2 with v1 + i l v2 = e^{-i th} u,
-        # i.e. (scale c + bl s, scale s - bl c) and (scale c - bl s, scale s + bl c): as
-        # complex entries e (scale -/+ i bl), one complex product each, at robot k's row
-        # pairs + 2k (left), + 1 (right), column k: flat positions cached by na
-        entries = tick.e[robots, None] * self._wheel_coef  # (na, 2)
-        flat = self._wheel_flat.get(na)
-        if flat is None:
-            k = np.arange(na)[:, None]
-            flat = self._wheel_flat[na] = ((2 * k + np.arange(2)) * na + k).ravel()
-        Ac.reshape(-1)[npairs * na + flat] = entries.reshape(-1)
-        # the bounds as DAQP takes them: the box on x, then the rows
-        stacked_lower, stacked_upper = np.empty(n + npairs + n), np.empty(n + npairs + n)
-        stacked_lower.fill(-self._wheel_lim)
-        stacked_upper.fill(self._wheel_lim)
-        if tick.hi is not None:
-            stacked_lower[:n] = tick.lo[robots].ravel()
-            stacked_upper[:n] = tick.hi[robots].ravel()
-        else:
-            stacked_lower[:n] = -_INF
-            stacked_upper[:n] = _INF
-        np.negative(tick.alpha[sel], out=stacked_lower[n : n + npairs])
-        stacked_upper[n : n + npairs] = _INF
-        lower, upper = stacked_lower[n:], stacked_upper[n:]
-        lb, ub = stacked_lower[:n], stacked_upper[:n]
-        target = tick.u[robots].view(float).copy()
+        of the ``stopped`` robots, whose u is fixed at 0 (kernels.build: the layout of A
+        and of the bounds, and each row's size for the solution check: sqrt 2 times the
+        sum of its complex entries' moduli, within sqrt 2 above the sum of |entries| of
+        A's row, since |re| + |im| <= sqrt 2 |z|)."""
+        walls = tick.hi is not None
+        robots, target, A, lower, upper, row_size, npairs = kernels.build(
+            members, rows, stopped, tick.i, tick.j, tick.dp, tick.dist, tick.alpha,
+            tick.e, tick.u, self._wheel_coef, self._wheel_row_size, self._wheel_lim,
+            tick.lo if walls else self._no_box, tick.hi if walls else self._no_box,
+            walls, _INF,
+        )  # fmt: skip
+        n = target.size
         return SafetyQP(
             robots,
             target,
             A,
+            lower[n:],
+            upper[n:],
+            lower[:n],
+            upper[:n],
+            npairs,
             lower,
             upper,
-            lb,
-            ub,
-            npairs,
-            stacked_lower,
-            stacked_upper,
-            tick.hi is not None,
+            walls,
             row_size,
         )
 
@@ -484,17 +446,16 @@ class SafetyFilter:
             # round 0's rows are the violated and warm ones and todo holds both their
             # ends, so its components are the todo robots themselves
             self._solve_components(tick, u, rows, stopped, solved, todo, closed=round_ == 0)
-            du = u[i] - u[j]
-            slack = 2.0 * (tick.dp.conj() * du).real + tick.alpha
+            slack = kernels.pair_slack(u, i, j, tick.dp, tick.alpha)
             new = (slack < 0.0) & ~rows  # the tolerance is positive: test those only
-            if stopped.any():
+            if np.count_nonzero(stopped):
                 new &= ~(stopped[i] & stopped[j])
-            if not new.any():
+            if not np.count_nonzero(new):
                 break
-            dp, du, alpha = tick.dp[new], du[new], tick.alpha[new]
+            dp, du, alpha = tick.dp[new], u[i[new]] - u[j[new]], tick.alpha[new]
             tol = FEASIBILITY_TOL * (1.0 + 2.0 * np.abs(dp) * np.abs(du) + alpha)
             new[new] = slack[new] < -tol
-            if not new.any():
+            if not np.count_nonzero(new):
                 break
             if round_ == MAX_ROUNDS - 1:
                 new |= ~rows  # one last round with every row: the full QP
@@ -505,19 +466,13 @@ class SafetyFilter:
         # binding rows: at (or within rounding of) equality at the solution
         self._warm = (now, key[rows & (slack <= WARM_TOL * (1.0 + np.abs(tick.alpha)))])
         out = cmd.copy()
-        done = solved.nonzero()[0]
-        w = tick.e[done].conj() * u[done]
-        out[done, 0] = w.real
-        out[done, 1] = w.imag / self.projection
-        # The solver meets the wheel rows to ~1e-9: scale a solution that is over by that
-        # much back inside, so that the drive never clamps (nor counts as saturated) a
-        # command that only rounding put beyond the limit.
-        rim = np.abs(out[done] @ self._wheels)
-        peak = np.maximum(rim[:, 0], rim[:, 1])
-        over = peak > self._wheel_inside
-        if over.any():
-            out[done[over]] *= (self._wheel_inside / peak[over])[:, None]
-        if stopped.any():
+        # The solver meets the wheel rows to ~1e-9: a solution over by that much is scaled
+        # back inside, so that the drive never clamps (nor counts as saturated) a command
+        # that only rounding put beyond the limit.
+        kernels.to_commands(
+            out, tick.e, u, solved, self.projection, self._wheels, self._wheel_inside
+        )
+        if np.count_nonzero(stopped):
             out[stopped] = 0.0
             self._fallbacks += 1
             self._stopped += int(stopped.sum())
@@ -597,7 +552,7 @@ class SafetyFilter:
         self._solve_time += time.perf_counter() - t0
         self._solves += 1
         x = np.asarray(x, dtype=float)
-        if flag < 1 or not np.isfinite(x).all() or _violation(qp, x) > 0.0:
+        if flag < 1 or np.count_nonzero(np.isfinite(x)) < x.size or _violation(qp, x) > 0.0:
             self._failures += 1
             return None
         return x
@@ -674,16 +629,11 @@ class _Tick:
 
 
 def _violation(qp: SafetyQP, x: np.ndarray) -> float:
-    """How far ``x`` is outside the rows and bounds, beyond a relative tolerance."""
-    ax = qp.A @ x
-    scale = 1.0 + qp.row_size * (1.0 + np.abs(x).max())
-    tol = FEASIBILITY_TOL * scale
-    over = float((np.maximum(qp.lower - ax, ax - qp.upper) - tol).max(initial=-1.0))
-    if not qp.walls:  # no box: x is finite (checked) and the bounds are +-1e30
-        return max(over, 0.0)
-    tolx = FEASIBILITY_TOL * (1.0 + np.abs(x))
-    box = np.maximum(qp.lb - x, x - qp.ub) - tolx
-    return max(over, float(box.max(initial=-1.0)), 0.0)
+    """How far ``x`` is outside the rows and bounds, beyond a relative tolerance
+    (kernels.violation)."""
+    return kernels.violation(
+        qp.A, x, qp.stacked_lower, qp.stacked_upper, qp.row_size, qp.walls, FEASIBILITY_TOL
+    )
 
 
 def _finite(value) -> bool:
