@@ -31,9 +31,13 @@ the governor and the safety filter on, per control tick, against two loops with 
            besides the layer.
 
 Targets: at most 1.5x at 5 robots, 1.2x at 50; cost per robot at 200 within 1.3x of that
-at 5. Also the QP solve time and the whole filter's time per tick. Every time is the best
-of ``--repeats`` runs (the machine is shared); the plain run, short without a governor,
-the best of max(5, 3 repeats). Run:
+at 5. Also the QP solve time and the whole filter's time per tick. The wheel-layer times
+are the process's CPU time (``time.process_time``), not wall time: on this shared machine
+the wall time of the same loop moved by up to 2x between runs (another guest's load),
+which CPU time does not count. Every time is the best of ``--repeats`` runs; the plain
+run, short without a governor, the best of max(5, 3 repeats). The first filtered run of a
+process also loads the filter's compiled kernels (~0.3 s; control/safety_kernels.py),
+which the best of two or more repeats leaves out, as a long run amortises it. Run:
 
     .venv/bin/python benchmarks/bench_physics.py [--seconds 10] [--repeats 3] [--wheel-layer]
 """
@@ -161,7 +165,7 @@ def formation_scenario(m: int, seconds: float) -> dict:
 
 
 def time_wheel_layer(m: int, seconds: float, on: bool):
-    """(wall s, summary, the Simulation) of one run, governor and filter on or off."""
+    """(CPU s, summary, the Simulation) of one run, governor and filter on or off."""
     from coopsim.config import parse_scenario
     from coopsim.simulation import Simulation
 
@@ -169,12 +173,13 @@ def time_wheel_layer(m: int, seconds: float, on: bool):
     data["governor"] = {"enabled": on}
     data["safety"] = {"enabled": on}
     sim = Simulation(parse_scenario(data), mode="dynamic", check=False)
+    t0 = time.process_time()
     res = sim.run()
-    return res.wall_time, res.summary, sim
+    return time.process_time() - t0, res.summary, sim
 
 
 def time_same_path(m: int, governed) -> tuple[float, bool]:
-    """(wall s, same path) of the loop without governor and filter driven by the commands
+    """(CPU s, same path) of the loop without governor and filter driven by the commands
     the ``governed`` run's plant held (``Simulation.step(command)``, tick by tick): the
     robots retrace that run's path, bit for bit (checked: the final states compared), so
     MuJoCo steps the same states. The law still runs each tick, on what the tick sensed,
@@ -193,13 +198,13 @@ def time_same_path(m: int, governed) -> tuple[float, bool]:
     sim = Simulation(parse_scenario(data), mode="dynamic", check=False)
     step, loop = sim.step, sim._loop
     control = loop.controller.control
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for c in cmds:
         sensed = loop.sense()  # the tick's own sense (act reuses it)
         control(loop.s, sensed.q, sensed.r)
         step(c)
-    wall = time.perf_counter() - t0
-    return wall, bool(np.array_equal(sim.state, governed.state))
+    cpu = time.process_time() - t0
+    return cpu, bool(np.array_equal(sim.state, governed.state))
 
 
 def wheel_layer(args) -> None:
