@@ -244,6 +244,23 @@ class SafetyFilter:
         self._verlet = None  # the k-d tree path's candidate pairs and where they were found
         self._reach = 0.25 * self.neighbourhood  # how far a point may move before a new list
         self._origin = np.zeros(self.m, dtype=complex)
+        # kernels.evaluate's parameters and the arrays it writes: (p, e, u) (3, m) complex,
+        # the robots' wheel flags, and the pairs that get a row (sized for the candidates)
+        self._par = np.array(
+            [
+                self._reach,
+                self.projection,
+                self.distance**2,
+                self.gain,
+                float(self.cubic),
+                self.neighbourhood**2,
+                self.wheel_check,
+                4.04 * self._u_max,
+            ]
+        )
+        self._points = np.zeros((3, self.m), dtype=complex)
+        self._bad = np.zeros(self.m, dtype=bool)
+        self._pair_out = _pair_buffers(0 if self._dense is None else self._dense[0].size)
         self._eye = {}  # the QP's Hessian (identity) by size, read-only to DAQP
         # (tick, keys): the pair rows binding at that tick's solution, by pair key i m + j;
         # the first round of the next tick, and of no later one, starts from them (warm
@@ -311,22 +328,23 @@ class SafetyFilter:
         """Every constraint at the law's command; None when all hold (kernels.evaluate:
         the pair rows within the neighbourhood, the wheel rows; the walls here)."""
         while True:
-            reach = self._reach
             if self._dense is not None:
                 (i, j), since = self._dense, _NO_POINTS
             elif self._verlet is not None:
                 i, j, since = self._verlet
             else:  # no list yet: any point has moved beyond a negative reach
-                (i, j), since, reach = _NO_PAIRS, self._origin, -1.0
-            status, min_d2, p, e, u, bad, *kept = kernels.evaluate(
-                poses, cmd, i, j, since, reach, self.projection, self.distance**2,
-                self.gain, self.cubic, self.neighbourhood**2, self._wheels,
-                self.wheel_check, 4.04 * self._u_max,
+                (i, j), since = _NO_PAIRS, self._origin
+                self._par[0] = -1.0
+            status, min_d2, kept = kernels.evaluate(
+                poses, cmd, i, j, since, self._par, self._wheels, self._points, self._bad,
+                *self._pair_out,
             )  # fmt: skip
             if status != kernels.STALE:
                 break
-            self._find_pairs(p)
+            self._find_pairs(self._points[0])
         self._min_h = min(self._min_h, min_d2)
+        p, e, u = self._points
+        bad = self._bad
         if self.arena is not None:
             pw = p.view(float).reshape(self.m, 2)
             uw = u.view(float).reshape(self.m, 2)
@@ -344,8 +362,11 @@ class SafetyFilter:
         # wheel rows. |dh/dt| <= 4 |dp| u_max for any u within the wheel limits, so where
         # alpha(h) exceeds that (with 1 % to spare) the row holds whatever the robots do.
         # (A law beyond its wheel limits may violate such a row: its robot is flagged.)
-        i, j, dp, dist, alpha, violated = kept
-        return _Tick(e, u, i, j, dp, dist, alpha, hi, lo, bad, violated)
+        ends, dp, values, violated = self._pair_out
+        return _Tick(
+            e, u, ends[0, :kept], ends[1, :kept], dp[:kept], values[0, :kept],
+            values[1, :kept], hi, lo, bad, violated[:kept],
+        )  # fmt: skip
 
     def _find_pairs(self, p: np.ndarray) -> None:
         """The Verlet list for more than DENSE_PAIRS_UP_TO robots at safety points p (m,)
@@ -358,6 +379,8 @@ class SafetyFilter:
         found = cKDTree(xy).query_pairs(reach, output_type="ndarray")
         i, j = found[np.lexsort((found[:, 1], found[:, 0]))].T
         self._verlet = (np.ascontiguousarray(i), np.ascontiguousarray(j), p.copy())
+        self._par[0] = self._reach
+        self._pair_out = _pair_buffers(i.size)
 
     def _labels(self, tick: _Tick, rows: np.ndarray, free: np.ndarray) -> np.ndarray:
         """The component labels of the graph of ``rows`` between ``free`` robots."""
@@ -626,6 +649,17 @@ class _Tick:
     lo: np.ndarray | None
     flagged: np.ndarray  # (m,) bool: the law breaks the robot's wheel or wall rows
     violated: np.ndarray  # (P,) bool: the law breaks the pair row
+
+
+def _pair_buffers(n: int) -> tuple[np.ndarray, ...]:
+    """kernels.evaluate's pair outputs for n candidate pairs: ends (2, n), p_i - p_j (n,),
+    (distance, alpha) (2, n), violated (n,)."""
+    return (
+        np.zeros((2, n), dtype=np.int64),
+        np.zeros(n, dtype=complex),
+        np.zeros((2, n)),
+        np.zeros(n, dtype=bool),
+    )
 
 
 def _violation(qp: SafetyQP, x: np.ndarray) -> float:

@@ -24,32 +24,33 @@ FAST, SLOW, STALE = 0, 1, 2  # evaluate's status
 
 
 @njit(cache=True)
-def evaluate(poses, cmd, i, j, since, reach, l, d2_safe, gain, cubic, near2, wheels, wheel_check,
-             keep_k):  # fmt: skip
+def evaluate(poses, cmd, i, j, since, par, wheels, points, bad, ends, kdp, kvalues, kviolated):
     """Every pair and wheel constraint at the law's command ``cmd`` (m, 2) for ``poses``
     (m, 3) and candidate pairs ``i``, ``j`` (P,), found at the safety points ``since``
     (m,) (a Verlet list: they hold every pair now within the neighbourhood while no point
     has moved more than ``reach`` since; ``since`` empty: every pair, nothing to check).
+    ``par``: (reach, l, D^2, gain, cubic (0 or 1), near2 (the squared neighbourhood),
+    wheel_check, keep_k).
 
-    Returns (status, min_d2, p, e, u, bad, ki, kj, kdp, kdist, kalpha, kviolated):
-    status  STALE: a point has moved beyond ``reach`` (only p, e, u are set: find the
+    Writes into the given arrays (made once: a returned array costs a Python object a
+    call) and returns (status, min_d2, kept):
+    points  (3, m) complex: the safety points p, e^{i th} and the law's u
+    bad     (m,) bool: the robot's wheel rows are violated (a wheel's rim speed
+            |cmd @ wheels| above wheel_check)
+    ends, kdp, kvalues (2, P) int, (P,) complex, (2, P) float; kviolated (P,) bool: in
+            their first ``kept`` columns the pairs that get a row (within near2 and alpha
+            < keep_k |p_i - p_j|: not implied by the wheel rows), in order: their ends,
+            p_i - p_j, (distance, alpha) and whether the law violates the row
+    status  STALE: a point has moved beyond ``reach`` (only points is written: find the
             pairs again at p and call again); FAST: no constraint is violated (no wheel
-            rim speed |cmd @ wheels| above ``wheel_check``, no pair within ``near2``, the
-            squared neighbourhood, with 2 (p_i - p_j).(u_i - u_j) + alpha(h) < 0, where
-            h = |p_i - p_j|^2 - D^2 and alpha = gain h, or gain h^3 / D^4 for ``cubic``);
+            row, no pair within near2 with 2 (p_i - p_j).(u_i - u_j) + alpha(h) < 0, where
+            h = |p_i - p_j|^2 - D^2 and alpha = gain h, or gain h^3 / D^4 where cubic);
             else SLOW
     min_d2  the smallest |p_i - p_j|^2 over the candidates (inf: none)
-    p, e, u (m,) complex: the safety points, e^{i th} and the law's u
-    bad     (m,) bool: the robot's wheel rows are violated
-    k*      the pairs that get a row (within near2 and alpha < keep_k |p_i - p_j|: not
-            implied by the wheel rows), compacted, in order: ends, p_i - p_j, distance,
-            alpha, and whether the law violates the row
     """
+    reach, l, d2_safe, gain, cubic, near2, wheel_check, keep_k = par
     m = poses.shape[0]
-    e = np.empty(m, dtype=np.complex128)
-    u = np.empty(m, dtype=np.complex128)
-    p = np.empty(m, dtype=np.complex128)
-    bad = np.zeros(m, dtype=np.bool_)
+    p, e, u = points[0], points[1], points[2]
     fast = True
     moved = 0.0
     for k in range(m):
@@ -60,23 +61,17 @@ def evaluate(poses, cmd, i, j, since, reach, l, d2_safe, gain, cubic, near2, whe
         u[k] = e[k] * complex(cmd[k, 0], l * cmd[k, 1])
         left = abs(cmd[k, 0] * wheels[0, 0] + cmd[k, 1] * wheels[1, 0])
         right = abs(cmd[k, 0] * wheels[0, 1] + cmd[k, 1] * wheels[1, 1])
-        if max(left, right) > wheel_check:
-            bad[k] = True
+        bad[k] = max(left, right) > wheel_check
+        if bad[k]:
             fast = False
         if since.size:
             moved = max(moved, abs(p[k] - since[k]))
-    n = 0 if moved > reach else i.size
-    ki = np.empty(n, dtype=np.int64)
-    kj = np.empty(n, dtype=np.int64)
-    kdp = np.empty(n, dtype=np.complex128)
-    kdist = np.empty(n)
-    kalpha = np.empty(n)
-    kviolated = np.empty(n, dtype=np.bool_)
+    if moved > reach:
+        return STALE, np.inf, 0
     c3 = gain / (d2_safe * d2_safe)
     min_d2 = np.inf
     kept = 0
-    status = STALE if moved > reach else FAST
-    for q in range(n):
+    for q in range(i.size):
         a, b = i[q], j[q]
         dp = p[a] - p[b]
         d2 = dp.real * dp.real + dp.imag * dp.imag
@@ -92,25 +87,10 @@ def evaluate(poses, cmd, i, j, since, reach, l, d2_safe, gain, cubic, near2, whe
             fast = False
         dist = math.sqrt(d2)
         if alpha < keep_k * dist:
-            ki[kept], kj[kept], kdp[kept] = a, b, dp
-            kdist[kept], kalpha[kept], kviolated[kept] = dist, alpha, violated
+            ends[0, kept], ends[1, kept], kdp[kept] = a, b, dp
+            kvalues[0, kept], kvalues[1, kept], kviolated[kept] = dist, alpha, violated
             kept += 1
-    if status == FAST and not fast:
-        status = SLOW
-    return (
-        status,
-        min_d2,
-        p,
-        e,
-        u,
-        bad,
-        ki[:kept],
-        kj[:kept],
-        kdp[:kept],
-        kdist[:kept],
-        kalpha[:kept],
-        kviolated[:kept],
-    )
+    return FAST if fast else SLOW, min_d2, kept
 
 
 @njit(cache=True)
