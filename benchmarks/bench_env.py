@@ -12,8 +12,10 @@ and prints the time per tick of each and their ratio, against the targets (<= 1.
 robots, <= 1.05 at 50); ``min`` is the env with the formation term alone (no effort, no
 collision: the observation and the step's bookkeeping, nearly the floor of its work).
 Cases: fig04 (5 robots) and a 50-robot scenario built here (a 10 x 5 grid 10 units
-apart, the fig04 law on a path graph), kinematic and dynamic. Every time is the best of
-``--repeats``, plain and env interleaved (the machine is shared). Run:
+apart, the fig04 law on a path graph), kinematic and dynamic. Every time is the process's
+CPU time (``time.process_time``: another guest's load on this shared machine moved wall
+times by up to 2x between runs), the best of ``--repeats``, plain and env interleaved.
+Run:
 
     .venv/bin/python benchmarks/bench_env.py [--steps 400] [--repeats 5]
 """
@@ -67,19 +69,19 @@ def commands(scn, steps: int) -> np.ndarray:
 def time_plain(sim: Simulation, cmds: np.ndarray) -> float:
     sim.reset(0)
     step = sim.step
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for c in cmds:
         step(c)
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def time_env(env: CoopEnv, cmds: np.ndarray) -> float:
     env.reset(seed=0)
     step = env.step
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for c in cmds:
         step(c)
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def main() -> int:
