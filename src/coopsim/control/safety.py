@@ -119,7 +119,6 @@ WARM_TOL = 1e-6  # relative slack under which a row counts as binding (warm rows
 MAX_ROUNDS = 20  # lazy-row rounds before one with every row (the full QP)
 _INF = 1e30  # DAQP's infinity
 _NO_POINTS = np.empty(0, dtype=complex)
-_NO_PAIRS = (np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64))
 CLASS_K = ("linear", "cubic")
 
 
@@ -241,9 +240,14 @@ class SafetyFilter:
             self._dense = np.triu_indices(self.m, 1)
         else:
             self._dense = None
-        self._verlet = None  # the k-d tree path's candidate pairs and where they were found
         self._reach = 0.25 * self.neighbourhood  # how far a point may move before a new list
-        self._origin = np.zeros(self.m, dtype=complex)
+        # the k-d tree path's candidate pairs and the points they were found at; at first
+        # none, found at infinity: any point has moved beyond reach, so the first tick
+        # finds them
+        self._verlet = None
+        if self._dense is None:
+            empty = np.empty(0, dtype=np.int64)
+            self._verlet = (empty, empty, np.full(self.m, np.inf, dtype=complex))
         # kernels.evaluate's parameters and the arrays it writes: (p, e, u) (3, m) complex,
         # the robots' wheel flags, and the pairs that get a row (sized for the candidates)
         self._par = np.array(
@@ -330,11 +334,8 @@ class SafetyFilter:
         while True:
             if self._dense is not None:
                 (i, j), since = self._dense, _NO_POINTS
-            elif self._verlet is not None:
+            else:
                 i, j, since = self._verlet
-            else:  # no list yet: any point has moved beyond a negative reach
-                (i, j), since = _NO_PAIRS, self._origin
-                self._par[0] = -1.0
             status, min_d2, kept = kernels.evaluate(
                 poses, cmd, i, j, since, self._par, self._wheels, self._points, self._bad,
                 *self._pair_out,
@@ -379,7 +380,6 @@ class SafetyFilter:
         found = cKDTree(xy).query_pairs(reach, output_type="ndarray")
         i, j = found[np.lexsort((found[:, 1], found[:, 0]))].T
         self._verlet = (np.ascontiguousarray(i), np.ascontiguousarray(j), p.copy())
-        self._par[0] = self._reach
         self._pair_out = _pair_buffers(i.size)
 
     def _labels(self, tick: _Tick, rows: np.ndarray, free: np.ndarray) -> np.ndarray:

@@ -41,7 +41,8 @@ def evaluate(poses, cmd, i, j, since, par, wheels, points, bad, ends, kdp, kvalu
             their first ``kept`` columns the pairs that get a row (within near2 and alpha
             < keep_k |p_i - p_j|: not implied by the wheel rows), in order: their ends,
             p_i - p_j, (distance, alpha) and whether the law violates the row
-    status  STALE: a point has moved beyond ``reach`` (only points is written: find the
+    status  STALE: a point has moved beyond ``reach``, or is not finite (only points is
+            written: find the
             pairs again at p and call again); FAST: no constraint is violated (no wheel
             row, no pair within near2 with 2 (p_i - p_j).(u_i - u_j) + alpha(h) < 0, where
             h = |p_i - p_j|^2 - D^2 and alpha = gain h, or gain h^3 / D^4 where cubic);
@@ -52,7 +53,7 @@ def evaluate(poses, cmd, i, j, since, par, wheels, points, bad, ends, kdp, kvalu
     m = poses.shape[0]
     p, e, u = points[0], points[1], points[2]
     fast = True
-    moved = 0.0
+    stale = False
     for k in range(m):
         c = math.cos(poses[k, 2])
         s = math.sin(poses[k, 2])
@@ -65,8 +66,8 @@ def evaluate(poses, cmd, i, j, since, par, wheels, points, bad, ends, kdp, kvalu
         if bad[k]:
             fast = False
         if since.size:
-            moved = max(moved, abs(p[k] - since[k]))
-    if moved > reach:
+            stale |= not abs(p[k] - since[k]) <= reach  # NaN counts as moved
+    if stale:
         return STALE, np.inf, 0
     c3 = gain / (d2_safe * d2_safe)
     min_d2 = np.inf
