@@ -24,6 +24,15 @@ FAST, SLOW, STALE = 0, 1, 2  # evaluate's status
 
 
 @njit(cache=True)
+def rim_peak(v1, v2, wheels):
+    """The faster wheel's rim speed max(|r w_L|, |r w_R|) of (v1, v2): (v1, v2) @ wheels
+    (columns left, right)."""
+    left = abs(v1 * wheels[0, 0] + v2 * wheels[1, 0])
+    right = abs(v1 * wheels[0, 1] + v2 * wheels[1, 1])
+    return max(left, right)
+
+
+@njit(cache=True)
 def evaluate(poses, cmd, i, j, since, par, wheels, points, bad, ends, kdp, kvalues, kviolated):
     """Every pair and wheel constraint at the law's command ``cmd`` (m, 2) for ``poses``
     (m, 3) and candidate pairs ``i``, ``j`` (P,), found at the safety points ``since``
@@ -60,9 +69,7 @@ def evaluate(poses, cmd, i, j, since, par, wheels, points, bad, ends, kdp, kvalu
         e[k] = complex(c, s)
         p[k] = complex(poses[k, 0] + l * c, poses[k, 1] + l * s)
         u[k] = e[k] * complex(cmd[k, 0], l * cmd[k, 1])
-        left = abs(cmd[k, 0] * wheels[0, 0] + cmd[k, 1] * wheels[1, 0])
-        right = abs(cmd[k, 0] * wheels[0, 1] + cmd[k, 1] * wheels[1, 1])
-        bad[k] = max(left, right) > wheel_check
+        bad[k] = rim_peak(cmd[k, 0], cmd[k, 1], wheels) > wheel_check
         if bad[k]:
             fast = False
         if since.size:
@@ -205,9 +212,7 @@ def to_commands(out, e, u, solved, l, wheels, inside):
             continue
         w = e[k].conjugate() * u[k]
         v1, v2 = w.real, w.imag / l
-        left = abs(v1 * wheels[0, 0] + v2 * wheels[1, 0])
-        right = abs(v1 * wheels[0, 1] + v2 * wheels[1, 1])
-        peak = max(left, right)
+        peak = rim_peak(v1, v2, wheels)
         if peak > inside:
             f = inside / peak
             v1, v2 = v1 * f, v2 * f
