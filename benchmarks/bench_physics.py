@@ -26,7 +26,8 @@ the governor and the safety filter on, per control tick, against two loops with 
            (the loops differ by the layer alone). The targets are taken here.
   off      the plain run of the scenario: its own, shorter path, on which the robots do
            not jam. MuJoCo steps the jam's states more slowly (at 50 robots 1-17 % a
-           tick over four runs, with the same 150 wheel-ground contacts and none
+           tick over four runs in wall time on 2026-12-22, 0-9 % in CPU time on
+           2026-12-24, with the same 150 wheel-ground contacts and none
            between robots; the cause is not traced), so on / off holds that physics
            besides the layer.
 
