@@ -564,6 +564,34 @@ def test_env_settings_from_a_file_a_dict_and_their_errors(tmp_path):
 # --- bad input ---------------------------------------------------------------------------
 
 
+def test_the_collision_skip_test_is_conservative():
+    """kernels.rates' ``apart`` (the collision term's shortcut) is true only while no
+    footprint centre can have moved half the last clearance: any one component moved
+    clear / (2 reach_of_move) or more, a NaN or an inf anywhere, or no clearance known, and
+    the pairs are tested."""
+    from coopsim.envs import kernels
+
+    m, reach_of_move, clear = 4, 2.5, 1.0  # apart while every |change| < 0.2
+    seen, zeros, ones = np.zeros((m, 3)), np.zeros((m, 2)), np.ones((m, 2))
+
+    def apart(state, clear=clear):
+        return kernels.rates(state, zeros, zeros, ones, seen, clear, reach_of_move)[2]
+
+    assert apart(seen.copy())
+    assert not apart(seen.copy(), clear=0.0)
+    assert not apart(seen.copy(), clear=-np.inf)
+    for j in range(m):
+        for k in range(3):
+            for change, want in [(0.199, True), (-0.199, True), (0.2, False), (-0.3, False)]:
+                state = seen.copy()
+                state[j, k] = change
+                assert apart(state) is want, (j, k, change)
+            for bad in (np.nan, np.inf, -np.inf):
+                state = seen.copy()
+                state[j, k] = bad
+                assert not apart(state), (j, k, bad)
+
+
 def test_bad_actions_are_clear_errors():
     env = CoopEnv(scenario(FIG04))
     with pytest.raises(ConfigError, match=r"call reset\(\) before the first step"):
@@ -819,6 +847,12 @@ def reference_costs(core, state, action, applied, desired):
     return costs
 
 
+# relative difference allowed between two orders of summing a cost's N >= 0 terms: each sum
+# is within (N - 1) eps of the exact one, so they differ by < 2 N eps: 1.8e-14 for the
+# N = 80 terms (2 per robot) of the largest case, 40 robots
+SUM_ROUNDING = 2e-14
+
+
 def meeting_robots():
     """Two robots driving through each other (0.025 m/unit), a third apart."""
     data = scenario_dict(scenario(FIG04))
@@ -829,6 +863,22 @@ def meeting_robots():
     }
     data.update(name="meet", duration=1.0)
     data["physics"] = {**data.get("physics", {}), "scale": 0.025}
+    data["checks"] = {"enforce": False}
+    return parse_scenario(data)
+
+
+def grid_robots(m: int = 40):
+    """m robots on a grid 10 units apart (fig04's law on a path graph), a little off their
+    formation: sums over 2m > 32 terms, where BLAS's dot sums in blocks."""
+    data = scenario_dict(scenario(FIG04))
+    k = np.arange(m)
+    xy = np.column_stack([(k % 10) * 10.0, (k // 10) * 10.0])
+    data["agents"] = {
+        "model": "unicycle",
+        "initial_poses": [[x + 0.3 * (i % 4), y, 0.1 * (i % 3)] for i, (x, y) in enumerate(xy)],
+        "formation": xy.tolist(),
+    }
+    data.update(name="grid", duration=0.4)
     data["checks"] = {"enforce": False}
     return parse_scenario(data)
 
@@ -845,20 +895,25 @@ def meeting_robots():
         ("faults_link_and_robot.yaml", "kinematic", {"duration": 0.4}),
         (FIG04, "kinematic", {"duration": 0.4, "control_hold": "continuous"}),
         ("meet", "kinematic", {}),  # footprints overlap on the way
+        ("grid", "kinematic", {}),  # 40 robots
         (FIG04, "dynamic", {"duration": 0.1, "physics__pose_noise": 0.2}),
         (FIG04, "dynamic", {"duration": 0.2, "physics__scale": 0.025}),  # the safety filter acts
     ],
 )
-def test_step_is_the_straightforward_computation_bit_for_bit(rel, mode, sets):
+def test_step_is_the_straightforward_computation(rel, mode, sets):
     """Every observation row, cost and reward of an episode equals the same thing built
     the long way from the simulation's public state (the true state, Simulation.inbox,
-    poses_to_chained, the measurement noise's own stream) to the last bit, whatever the
-    step's shortcuts (the held messages, the next tick's measurement, buffers, the
-    collision test skipped while robots are apart)."""
+    poses_to_chained, the measurement noise's own stream), whatever the step's shortcuts
+    (the held messages, the next tick's measurement, buffers, compiled kernels, the
+    collision test skipped while robots are apart): the rows to the last bit (copies),
+    the costs to the rounding of their sums (SUM_ROUNDING: coopsim.envs.kernels sums in
+    index order, numpy's dot in BLAS's blocks; on the few robots of most cases the same
+    bits)."""
     from coopsim.envs.core import NOISE_STREAM
     from coopsim.model.chained import poses_to_chained
 
-    env = CoopEnv(meeting_robots() if rel == "meet" else scenario(rel, **sets), mode=mode)
+    made = {"meet": meeting_robots, "grid": grid_robots}
+    env = CoopEnv(made[rel]() if rel in made else scenario(rel, **sets), mode=mode)
     core, sim = env.core, env.sim
     phys = core.scenario.physics
     noisy = mode == "dynamic" and phys.pose_noise > 0
@@ -890,9 +945,10 @@ def test_step_is_the_straightforward_computation_bit_for_bit(rel, mode, sets):
         desired = pose_d if core.robots else core._reference(s)[0] if core.tracking else None
         costs = reference_costs(core, truth, clipped, sim.last_command, desired)
         assert list(info["costs"]) == list(costs)
-        assert info["costs"] == costs  # floats: equal means the same bits here (no NaN)
+        for t, c in costs.items():  # to rounding: sums in index order, BLAS's in blocks
+            assert info["costs"][t] == pytest.approx(c, rel=SUM_ROUNDING, abs=0.0), t
         want = -core.dt * sum(core.weights[t] * c for t, c in costs.items())
-        assert reward == want
+        assert reward == pytest.approx(want, rel=SUM_ROUNDING, abs=0.0)
         seen |= {t for t, c in costs.items() if c > 0}
         if terminated or truncated:
             break

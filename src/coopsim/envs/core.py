@@ -25,6 +25,7 @@ import numpy as np
 
 from coopsim.build import robot_params
 from coopsim.config import Scenario, load_scenario
+from coopsim.envs import kernels
 from coopsim.envs.config import EnvSpec, env_spec
 from coopsim.envs.observations import Observer
 from coopsim.envs.rewards import Reward, weights_of
@@ -206,7 +207,7 @@ class EnvCore:
             raise ConfigError(
                 "action", f"has shape {a.shape}; expected ({self.m}, 2): {self._what()}"
             )
-        if self._clip and np.count_nonzero(np.less_equal(np.abs(a), self._high)) == a.size:
+        if self._clip and kernels.inside(a, self._high):
             return a
         finite = np.isfinite(a)
         if np.count_nonzero(finite) < a.size:

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from coopsim.envs import kernels
+
 
 class Transform58:
     """Transform (58) of m poses into chained states, in rows: (x, y, theta) (3, m) ->
@@ -216,6 +218,14 @@ class Observer:
         block[table < 0] = zero
         self._index_held = index.copy()
         self._index_held[:, f["slots"]] = block.reshape(m, -1)
+        # observe_held's compiled writes and gather (coopsim.envs.kernels.observe_held):
+        # where its parts start in the flat vector, a pose of no rows for chained agents,
+        # the chained rows of a pose transformed here
+        self._at = np.array(  # in the order of kernels.POSE, CHAINED, HELD, TIME, AGE
+            [part[k].start for k in ("pose", "chained", "held", "time", "held_age")]
+        )
+        self._no_pose = np.empty((0, 3))
+        self._rows = np.empty((n, m))
 
     def observe(
         self,
@@ -259,11 +269,18 @@ class Observer:
         """:meth:`observe` where every link holds messages of one tick: ``held`` (n_nodes, c)
         those messages, ``age`` their age in ticks (``age_offset`` included). Only after an
         :meth:`observe` of the same (fixed) graph, whose weights and masks it keeps."""
-        flat = self._flat
-        self._write_own(pose, chained, time, desired)
-        self._held[...] = held
-        flat[self._held_age] = age * self.dt
-        return flat[self._index_held]
+        if pose is None:
+            pose = self._no_pose
+        if chained is not None:
+            rows = chained.T
+        else:  # robots: (58) of the pose, here
+            rows = self._rows
+            self._to_chained(rows, pose.T[:2], pose.T[2])
+        if desired is not None:
+            self._desired[...] = desired
+        return kernels.observe_held(
+            self._flat, self._index_held, pose, rows, held, self._at, time, age * self.dt
+        )
 
     def _write_own(self, pose, chained, time, desired) -> None:
         """The agents' own parts of the flat vector: pose, chained state, clock, q^d."""

@@ -40,6 +40,7 @@ import numpy as np
 
 from coopsim.analysis import metrics
 from coopsim.build import Built, robot_params, safety_on
+from coopsim.envs import kernels
 from coopsim.envs.config import RewardSpec
 from coopsim.errors import ConfigError
 
@@ -103,14 +104,7 @@ class Reward:
         self._weighted = [(t, self.weights[t], getattr(self, f"_{t}")) for t in rates]
         self.needs_applied = self.weights["safety"] > 0  # the safety term reads it
         m = self.m = built.m
-        # Per step numpy calls on arrays of one shape, written in place: a broadcast
-        # operand or a strided one costs twice a plain call at these sizes. (m, 2) 1 / a_max,
-        # buffers for the formation's deviations and the scaled action (flat views for
-        # their dots), m in a (2,) array for the mean
-        self._inv = np.tile(np.where(np.isfinite(a_max), 1.0 / a_max, 1.0), (m, 1))
-        self._z, self._e = np.empty((m, 2)), np.empty((m, 2))
-        self._z_flat, self._e_flat = self._z.reshape(-1), self._e.reshape(-1)
-        self._m2 = np.full(2, float(m))
+        self._inv = np.tile(np.where(np.isfinite(a_max), 1.0 / a_max, 1.0), (m, 1))  # (m, 2)
         if self.robots:
             f = np.asarray(built.formation, dtype=float)
             self._offsets = f - f.mean(axis=0)
@@ -125,21 +119,21 @@ class Reward:
             # a pose change of at most e per component moves the footprint centre at most
             # |dx| + |dy| + |centre| |dtheta| <= (2 + |centre|) e (on the heading axis)
             self._reach_of_move = 2.0 + abs(self._centre)
-            self._seen: np.ndarray | None = None  # poses at the last pairwise test
-            self._clear = -np.inf  # the closest pair's clearance then (scenario units)
-            self._d = np.empty((m, 3))  # the pose change since then
-            self._d_flat = self._d.reshape(-1)
+            self._clear = -np.inf  # the closest pair's clearance at the last pairwise
+            # test (scenario units), at the poses self._seen
+        else:
+            self._clear, self._reach_of_move = -np.inf, 0.0  # no collision term
+        # formation (robots), effort and the collision term's skip test in one compiled
+        # call (coopsim.envs.kernels.rates): what the pose change since the last pairwise
+        # test is compared with, zeros before the first
+        self._seen = np.zeros((m, 3))
+        self._offsets_k = self._offsets if self.robots else np.zeros((m, 2))
+        self._pre: tuple[float, float, bool] = (0.0, 0.0, False)
 
     def _formation(self, state, desired, action, applied) -> float:
         if not self.robots:
             return float(metrics.disagreement(state))
-        # metrics.formation_error in fewer operations: the RMS of z - mean(z), z written
-        # in place; mean over rows in order (axis 0), then one dot of the (m, 2) rows
-        z = np.subtract(state[:, :2], self._offsets, out=self._z)
-        mean = np.add.reduce(z, axis=0)
-        z -= np.divide(mean, self._m2, out=mean)
-        zf = self._z_flat
-        return math.sqrt(float(np.dot(zf, zf)) / self.m)
+        return self._pre[0]  # metrics.formation_error, by kernels.rates
 
     def _tracking(self, state, desired, action, applied) -> float:
         if self.robots:
@@ -147,19 +141,14 @@ class Reward:
         return float(metrics.tracking_error(state, desired))
 
     def _effort(self, state, desired, action, applied) -> float:
-        np.multiply(action, self._inv, out=self._e)
-        ef = self._e_flat
-        return float(np.dot(ef, ef)) / self.m
+        return self._pre[1]
 
     def _collision(self, state, desired, action, applied) -> float:
         # No pair can overlap while no footprint centre has moved half the clearance the
-        # closest pair had at the last pairwise test: 0 without the pairs (the usual case).
-        if self._clear > 0.0:
-            d = np.subtract(state, self._seen, out=self._d)
-            np.abs(d, out=d)
-            moved = self._reach_of_move * np.maximum.reduce(self._d_flat)
-            if 2.0 * moved < self._clear:  # NaN fails: the pairwise test decides
-                return 0.0
+        # closest pair had at the last pairwise test: 0 without the pairs (the usual case;
+        # the test is kernels.rates').
+        if self._pre[2]:
+            return 0.0
         # every pair (twice) by broadcasting squared distances, cheaper than gathering the
         # pairs; square roots only where circles overlap
         th = state[:, 2]
@@ -180,7 +169,7 @@ class Reward:
         margin for the rounding of positions and distances (1e-9 of their size)."""
         size = 1.0 + self._reach + float(np.abs(state[:, :2]).max(initial=0.0))
         self._clear = math.sqrt(d2_min) - self._reach - 1e-9 * size
-        self._seen = state.copy()
+        self._seen = np.array(state, dtype=float, order="C")
 
     def _safety(self, state, desired, action, applied) -> float:
         d = (applied - action) * self._inv
@@ -194,6 +183,9 @@ class Reward:
         ``applied`` after the safety filter (m, 2); and the reward, -dt times their
         weighted sum, less the termination term for the controller time left when the
         run ``diverged`` (s: the clock reached)."""
+        self._pre = kernels.rates(
+            state, action, self._offsets_k, self._inv, self._seen, self._clear, self._reach_of_move
+        )
         costs, rate = {}, 0
         for t, weight, cost in self._weighted:
             c = costs[t] = cost(state, desired, action, applied)

@@ -168,6 +168,11 @@ class Network:
         self._fixed_base = self._base[self._fixed_rows]  # (Bf, L)
         if self._lap_rows.size:
             self._setup_laplacians()
+        self._lap_delay_of = (  # run -> its delay, for held()
+            dict(zip(self._lap_rows.tolist(), self._lap_delay.tolist(), strict=True))
+            if self._lap_rows.size
+            else {}
+        )
         self.hlen = max(c.max_delay for c in channels) + extra + 1
         self._ring = self.hlen
         self._stamp = np.zeros((self.B, n_links), dtype=np.int64)  # newest stamp held
@@ -261,10 +266,10 @@ class Network:
         ``dst[l]`` of them. Returns (messages (n_nodes, c), a view of the history: read it
         before the next tick, do not write it; their age in ticks), or None for a run on
         another path and before the first exchange."""
-        pos = np.flatnonzero(self._lap_rows == run)
-        if self.history is None or pos.size == 0 or self._extra is not None:
+        delay = self._lap_delay_of.get(run)
+        if self.history is None or delay is None or self._extra is not None:
             return None
-        stamp = max(k - int(self._lap_delay[pos[0]]), 0)
+        stamp = max(k - delay, 0)
         return self.history[stamp % self.hlen, run], k - stamp
 
     def exchange(self, k: int, y: np.ndarray, positions=None):
