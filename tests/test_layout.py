@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-SRC = Path(__file__).resolve().parents[1] / "src" / "coopsim"
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src" / "coopsim"
 PURE = ("model", "control", "sim", "analysis")  # numpy/scipy/sympy only
 
 
@@ -87,3 +88,24 @@ def test_moved_modules_leave_an_alias_that_nothing_inside_uses():
         assert all(getattr(a, n) is getattr(b, n) for n in public), old
     for path in SRC.rglob("*.py"):
         assert not (_imports(path) & set(ALIASES)), path
+
+
+def test_a_problem1_run_does_not_import_sympy_scipy_integrate_or_numba():
+    """A stationary, kinematic run (fig05: Theorem 5, its theory report with tau*) builds,
+    runs and summarizes without the symbolic parser and backstepping (sympy, ~0.25 s to
+    import), the reference integrator (scipy.integrate) or the compiled safety filter
+    (numba): each is imported where it is needed, and a tracking run does need them."""
+    code = (
+        "import sys\n"
+        "from coopsim.config import load_scenario\n"
+        "from coopsim.runner import run_scenario\n"
+        f"scn = load_scenario({str(ROOT / 'scenarios/paper/fig05_delay.yaml')!r},"
+        " ['duration=0.5'])\n"
+        "run_scenario(scn)\n"
+        "print(sorted(m for m in ('sympy', 'scipy.integrate', 'numba') if m in sys.modules))\n"
+        f"run_scenario(load_scenario({str(ROOT / 'scenarios/paper/fig10_virtual_tracking.yaml')!r},"
+        " ['duration=0.5']))\n"
+        "print(sorted(m for m in ('sympy', 'scipy.integrate') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split("\n")[:2] == ["[]", "['scipy.integrate', 'sympy']"], out.stdout

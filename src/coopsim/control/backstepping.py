@@ -35,11 +35,14 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import sympy as sp
 
 from coopsim.errors import ConfigError
+
+if TYPE_CHECKING:
+    import sympy as sp
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,8 @@ class BacksteppingSymbols:
 @functools.cache
 def symbolic(n: int) -> BacksteppingSymbols:
     """Run the recursion (36)-(42) symbolically for chained order ``n`` (cached)."""
+    import sympy as sp  # here, not at import: ~0.25 s that Problem 1 runs never need
+
     n = _check_n(n)
     q = sp.symbols(f"q1:{n + 1}", real=True)
     d = sp.symbols(f"d1:{n + 1}", real=True)
@@ -121,6 +126,8 @@ def _linear_maps(n: int):
         A = a . z,  B = b . e              (b_l = Lambda_{2l})            # (43), (49)
     Returns f(*w, *alpha) -> (Mz, Me, a, b) as numpy arrays.
     """
+    import sympy as sp
+
     s = symbolic(n)
     lam = sp.zeros(n, n)
     for i in range(1, n + 1):
