@@ -202,6 +202,51 @@ def test_terminated_is_a_keyboard_interrupt_and_the_exit_codes_are_distinct():
     assert constants.EXIT_TERMINATED == 128 + signal.SIGTERM
 
 
+SWALLOWED = """
+import os, signal, sys
+import coopsim.cli as cli
+
+signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal
+
+
+def swallowing(args):  # what pybind11 does when Ctrl-C arrives inside an argument's conversion
+    try:
+        if {send}:
+            os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(10**7):
+            pass
+    except KeyboardInterrupt:
+        raise TypeError("incompatible function arguments") from None
+    raise TypeError("a bug")
+
+
+cli.cmd_check = swallowing
+sys.exit(cli.main(["check", "x.yaml"]))
+"""
+
+
+@pytest.mark.parametrize("send", [True, False])
+def test_ctrl_c_that_an_extension_turns_into_another_error_still_interrupts(send):
+    """A Ctrl-C that an extension swallows and replaces with an error of its own (MuJoCo's
+    bindings: a TypeError when it arrives while they convert an argument) ends the command
+    as interrupted (130, the usual message); the same error without a signal is a crash,
+    with its traceback."""
+    out = subprocess.run(
+        [sys.executable, "-c", SWALLOWED.format(send=send)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
+    if send:
+        assert out.returncode == 130, out.stderr
+        assert "coopsim: interrupted by the user (SIGINT)" in out.stderr
+        assert "Traceback" not in out.stderr
+    else:
+        assert out.returncode == 1
+        assert "TypeError: a bug" in out.stderr
+
+
 # --- A2. an unreachable Ray cluster -------------------------------------------------------
 
 

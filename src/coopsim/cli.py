@@ -198,6 +198,15 @@ def _on_sigterm(signum, frame) -> None:
     raise Terminated(CAUSES["SIGTERM"])
 
 
+def _on_sigint(signum, frame) -> None:
+    """Python's own Ctrl-C (KeyboardInterrupt), with the signal noted: an extension that
+    swallows the interrupt and raises an error of its own in its place (pybind11, when it
+    arrives while MuJoCo's bindings convert an argument: "incompatible function
+    arguments") still ends the command as interrupted."""
+    _stopped_by.append("SIGINT")
+    raise KeyboardInterrupt
+
+
 def _redeliver(previous):
     """An unraisable hook: a Terminated (or KeyboardInterrupt) that Python swallowed,
     because the signal arrived inside a finaliser or an import lock's callback ("Exception
@@ -256,6 +265,10 @@ def main(argv: list[str] | None = None) -> int:
     _stopped_by.clear()
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
+    # Ctrl-C noted as it is raised, where it is Python's (not ignored, not the caller's)
+    own_sigint = main_thread and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    if own_sigint:
+        signal.signal(signal.SIGINT, _on_sigint)
     unraisable = sys.unraisablehook
     if main_thread:
         sys.unraisablehook = _redeliver(unraisable)
@@ -266,10 +279,16 @@ def main(argv: list[str] | None = None) -> int:
         code = EXIT_INPUT
     except KeyboardInterrupt:
         code = EXIT_INTERRUPTED
+    except Exception:
+        if not _stopped_by:
+            raise
+        code = EXIT_INTERRUPTED  # a signal's KeyboardInterrupt, turned into another error
     finally:
         if main_thread:  # None: a handler not set from Python; put the default back
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
             sys.unraisablehook = unraisable
+        if own_sigint:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
     if code == EXIT_INTERRUPTED:  # the outputs so far are written
         stopped_by = (_stopped_by or ["SIGINT"])[-1]
         print(f"coopsim: {CAUSES[stopped_by]}", file=sys.stderr)

@@ -325,8 +325,12 @@ class RunScene:
         u[ok] = vec[ok] / length[ok, None]
         side = np.column_stack([u[:, 1], -u[:, 0]]) * (1.5 * width)  # a pair sits side by side
         trim = np.minimum(0.25 * length, 0.5 * ROBOT_RADIUS)
-        a = start + u * trim[:, None] + side
-        b = end - u * trim[:, None] + side
+        # the arrows' ends as float64 (k, 3) rows, passed to MuJoCo as they are: a list would
+        # be converted inside the call, where a Ctrl-C arriving then comes out as a TypeError
+        a = np.full((len(vec), 3), EDGE_Z)
+        b = a.copy()
+        a[:, :2] = start + u * trim[:, None] + side
+        b[:, :2] = end - u * trim[:, None] + side
         virtual = (src == 0) if off else np.zeros(len(src), bool)
         for k in np.flatnonzero(ok):
             g = self._next()
@@ -334,7 +338,7 @@ class RunScene:
                 return
             rgba = VIRTUAL_COLOR if virtual[k] else color
             mujoco.mjv_initGeom(g, _ARROW, _ZERO3, _ZERO3, _EYE, rgba)
-            mujoco.mjv_connector(g, _ARROW, width, [*a[k], EDGE_Z], [*b[k], EDGE_Z])
+            mujoco.mjv_connector(g, _ARROW, width, a[k], b[k])
             g.size[2] *= ARROW_LENGTH_FIX
             g.emission = 0.2
             g.castshadow = 0  # thin shadows only alias
