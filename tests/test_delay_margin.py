@@ -90,6 +90,34 @@ def test_batched_rounds_find_the_same_boundary_in_one_round():
     assert r["runs"] == 11  # lo, hi, then all 9 in one batch
 
 
+class CountingBackend(LocalBackend):
+    """LocalBackend(2) that keeps the number of delays in each task it is handed."""
+
+    def __init__(self):
+        super().__init__(2)
+        self.tasks: list[list[int]] = []
+
+    def imap(self, fn, job, tasks):
+        tasks = list(tasks)
+        self.tasks.append([len(items) for items, _ in tasks])
+        return super().imap(fn, job, tasks)
+
+
+def test_two_workers_split_a_kinematic_round_only_into_whole_batches():
+    """A kinematic round is split among workers only in batches of 16 delays (a batch
+    costs little more than one run: two halves would save less than the pool costs to
+    start): a round that fits one batch is one task, run in this process; 32 delays are
+    two tasks of 16. The same boundary either way."""
+    with CountingBackend() as backend:
+        r = find_margin(probe_job(), backend, lo=0.3, hi=0.4, echo=None)
+    assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
+    assert backend.tasks == [[2], [9]]  # lo and hi, then the bracket's 9 delays
+    with CountingBackend() as backend:
+        r = find_margin(probe_job(), backend, lo=0.0, hi=0.4, scan=30, echo=None)
+    assert backend.tasks[0] == [16, 16]  # lo, hi and 30 scanned
+    assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
+
+
 def test_bounds_that_do_not_bracket_are_reported():
     with LocalBackend(2) as backend:
         r = find_margin(probe_job(), backend, lo=0.3, hi=0.33, echo=None)

@@ -184,7 +184,8 @@ def find_margin(
     ``job.base_sets`` must turn the checks off; ``backend`` must be entered.
     ``per_round``: delays run per narrowing round (default: 16 per worker in kinematic
     mode, where a batch of them costs little more than one run; one per worker in
-    dynamic mode), spread evenly inside the bracket.
+    dynamic mode), spread evenly inside the bracket, and given to the workers in batches
+    of per_round / workers (a round that fits one runs in this process).
 
     Returns the result (``last_stable``, ``first_unstable``, ``boundary`` in seconds,
     ``tau_star`` and their ratio, every probe). Where ``lo`` is not stable or ``hi``
@@ -222,11 +223,16 @@ def find_margin(
     workers = max(1, backend.workers)
     if per_round is None:
         per_round = workers * (16 if job.mode == "kinematic" else 1)
+    # a worker's batch: a round's delays are split among workers only in batches this
+    # large (where a batch costs little more than one run, two half batches on two
+    # workers would save less than the pool costs to start; a round that fits one batch
+    # runs in this process)
+    batch = max(1, per_round // workers)
 
     def evaluate(ks) -> None:
         ks = sorted(set(ks) - set(probes))
         items = [(k, (f"comms.delay={_delay_text(k, dt)}",)) for k in ks]
-        size = max(1, -(-len(items) // workers))
+        size = max(batch, -(-len(items) // workers))
         tasks = [(tuple(items[i : i + size]), crit) for i in range(0, len(items), size)]
         for row in (r for rows in backend.imap(probe_tasks, job, tasks) for r in rows):
             if row["stable"] is None:
