@@ -950,6 +950,26 @@ def test_set_keys_must_be_dotted_keys():
         apply_overrides([1, 2], ["a=1"])
 
 
+def test_overrides_copy_the_scenario_and_each_list_value():
+    """apply_overrides parses each --set text once per process (a sweep sets the same
+    values on every run) yet hands each call its own data: neither the scenario nor a list
+    value set on one run is shared with the next, and bad values still fail each time."""
+    import copy
+
+    data = read_yaml(FIG05)
+    before = copy.deepcopy(data)
+    a = apply_overrides(data, ["agents.formation=[[0, 0], [1, 1]]", "comms.delay=0.2"])
+    b = apply_overrides(data, ["agents.formation=[[0, 0], [1, 1]]", "comms.delay=0.2"])
+    assert a == b and data == before
+    a["agents"]["formation"][0][0] = 99.0
+    a["controller"]["gamma"] = -1.0
+    assert b["agents"]["formation"][0][0] == 0 and data == before
+    assert b["controller"] == before["controller"] and b["comms"]["delay"] == 0.2
+    for _ in range(2):
+        with pytest.raises(ConfigError, match="not valid YAML"):
+            apply_overrides(data, ["comms.delay=[0.1"])
+
+
 def test_a_sigterm_swallowed_in_a_finaliser_is_sent_again():
     # a SIGTERM that lands in a finaliser or an import lock's callback raises Terminated
     # where Python ignores it ("Exception ignored in ..."); main()'s unraisable hook sends

@@ -965,13 +965,45 @@ def read_yaml(path: str | Path) -> dict:
     return data
 
 
-def apply_overrides(data: dict, sets: list[str]) -> dict:
-    """Apply ``--set dotted.key=VALUE`` overrides (VALUE parsed as YAML) to a copy."""
+_IMMUTABLE = (str, int, float, bool, type(None))
+
+
+def _copy_data(x):
+    """A deep copy of plain data (what YAML and model_dump give: dicts, lists, tuples,
+    sets and scalars) several times faster than copy.deepcopy, which a sweep pays per run;
+    anything else goes to copy.deepcopy. Shared sub-objects (YAML aliases) come out as
+    separate copies."""
+    if isinstance(x, _IMMUTABLE):
+        return x
+    if type(x) is dict:
+        return {k: _copy_data(v) for k, v in x.items()}
+    if type(x) is list:
+        return [_copy_data(v) for v in x]
+    if type(x) is tuple:
+        return tuple(_copy_data(v) for v in x)
     import copy
 
+    return copy.deepcopy(x)
+
+
+@functools.lru_cache(maxsize=4096)
+def _parsed(text: str, where: str):
+    return yaml_load(text, where)
+
+
+def _set_value(text: str, where: str):
+    """yaml_load of one ``--set`` value, each text parsed once (a sweep sets the same few
+    values on thousands of runs, and PyYAML takes ~0.1 ms a value): a scalar is shared,
+    a list or mapping copied (the caller may change it)."""
+    value = _parsed(text, where)
+    return _copy_data(value) if isinstance(value, list | dict) else value
+
+
+def apply_overrides(data: dict, sets: list[str]) -> dict:
+    """Apply ``--set dotted.key=VALUE`` overrides (VALUE parsed as YAML) to a copy."""
     if not isinstance(data, dict):
         raise ConfigError("", f"a scenario must be a mapping of keys, got {type(data).__name__}")
-    out = copy.deepcopy(data)
+    out = _copy_data(data)
     for item in sets:
         if "=" not in item:
             raise ConfigError("--set", f"expected dotted.key=VALUE, got {item!r}")
@@ -989,7 +1021,7 @@ def apply_overrides(data: dict, sets: list[str]) -> dict:
             )
         parts = [p.strip() for p in parts]
         try:
-            value = yaml_load(text, f"--set {key}")
+            value = _set_value(text, f"--set {key}")
         except yaml.YAMLError as exc:
             raise ConfigError(key, f"--set value is not valid YAML: {exc}") from None
         node = out

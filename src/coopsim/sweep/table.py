@@ -139,7 +139,8 @@ def _typed_key_column(texts: list) -> list:
     """Swept values as numbers where every one is a number, else as their YAML text."""
     import yaml
 
-    values = [yaml.safe_load(t) if t else None for t in texts]
+    parsed = {t: yaml.safe_load(t) for t in set(texts) if t}  # each distinct text once
+    values = [parsed[t] if t else None for t in texts]
     numeric = all(
         v is None or (isinstance(v, int | float) and not isinstance(v, bool)) for v in values
     )
