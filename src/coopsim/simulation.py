@@ -168,11 +168,17 @@ class Simulation:
                     "or (u1, u2) per chained agent",
                 )
             command = command[None]
+        self._advance(command)
+
+    def _advance(self, command: np.ndarray | None) -> None:
+        """:meth:`step` after its checks: ``command`` (1, m, 2) float or None (the law).
+        coopsim.envs calls it with the action it has already checked."""
+        loop = self._loop
         t0 = time.perf_counter()
-        self._loop.step(command)
+        loop.step(command)
         self._wall += time.perf_counter() - t0
-        if self._loop.done:
-            self._outcome = self._loop.outcomes()[0]
+        if loop.done:
+            self._outcome = loop.outcomes()[0]
 
     def run(self) -> Result:
         """Tick to the end (the controller's clock at ``duration``) and return the result.

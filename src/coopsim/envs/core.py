@@ -146,10 +146,11 @@ class EnvCore:
         """One control tick under ``action`` (m, 2): (observation, reward, terminated,
         truncated, info). info: ``costs`` {term: cost rate}, ``time``, ``controller_time``;
         at the end ``status`` (completed | diverged), ``cause`` and ``robot``."""
-        self.check_running()
+        if self._over is not None or not self._started:
+            self.check_running()
         a = self.check_action(action)
         sim = self.sim
-        sim.step(a)
+        sim._advance(a[None])  # Simulation.step without the checks just made
         out = sim.outcome
         s = sim.controller_time
         if out is None:  # the plant's own arrays: read now, replaced (not written) by a step
@@ -166,14 +167,8 @@ class EnvCore:
             obs = self._observe(truth, None, 1, s)
         w = self.reward
         diverged = out is not None and out.status == "diverged"
-        costs, reward = w.step(
-            state=truth,
-            desired=self._desired,
-            action=a,
-            applied=sim.last_command if w.needs_applied else None,
-            diverged=diverged,
-            s=s,
-        )
+        applied = sim.last_command if w.needs_applied else None
+        costs, reward = w.step(truth, self._desired, a, applied, diverged, s)
         info = {"costs": costs, "time": sim.time, "controller_time": s}
         terminated = truncated = False
         if out is not None:
@@ -256,14 +251,7 @@ class EnvCore:
             chained = measured
         held = None if inbox is not None else self.sim.held_messages()
         if held is not None:
-            return self.observer.observe_held(
-                pose=pose,
-                chained=chained,
-                time=s,
-                desired=qd,
-                held=held[0],
-                age=held[1] + age_offset,
-            )
+            return self.observer.observe_held(pose, chained, s, qd, held[0], held[1] + age_offset)
         return self.observer.observe(
             pose=pose,
             chained=chained,

@@ -258,7 +258,6 @@ class Observer:
 
     def observe_held(
         self,
-        *,
         pose: np.ndarray | None,
         chained: np.ndarray | None,
         time: float,

@@ -176,7 +176,7 @@ class Reward:
         h = np.hypot(d[:, 0], d[:, 1])
         return float(np.add.reduce(h) / len(h))  # h.mean(), without its Python layers
 
-    def step(self, *, state, desired, action, applied, diverged: bool, s: float):
+    def step(self, state, desired, action, applied, diverged: bool, s: float):
         """(costs, reward) of one step: {term: cost rate} of the active rate terms, at the
         true ``state`` (poses (m, 3) of robots or chained states (m, n)), the ``desired``
         pose (3,) or q^d (n,) (tracking), the ``action`` (m, 2) and the command
