@@ -247,6 +247,39 @@ def test_ctrl_c_that_an_extension_turns_into_another_error_still_interrupts(send
         assert "TypeError: a bug" in out.stderr
 
 
+@pytest.mark.parametrize("signalled", [True, False])
+def test_a_run_whose_interrupt_an_extension_replaced_keeps_its_record(monkeypatch, signalled):
+    """Inside the loop too: an error raised after a signal was counted (coopsim.interrupts)
+    ends the run as interrupted with the ticks done so far, exactly as a Ctrl-C at the
+    same tick does; the same error with no signal is raised."""
+    from coopsim import Simulation, interrupts
+
+    def stopped_at_tick_40(error):
+        sim = Simulation(scenario("paper/fig04_fixed_graph.yaml", duration=1.0))
+        loop, step = sim._loop, sim._loop.step
+
+        def failing(command=None):
+            if loop.k == 40:
+                if error is TypeError and signalled:
+                    interrupts.note()
+                raise error("incompatible function arguments")
+            step(command)
+
+        monkeypatch.setattr(loop, "step", failing)
+        return sim.run()
+
+    if not signalled:
+        with pytest.raises(TypeError):
+            stopped_at_tick_40(TypeError)
+        return
+    res, ctrl_c = stopped_at_tick_40(TypeError), stopped_at_tick_40(KeyboardInterrupt)
+    assert res.summary["status"] == ctrl_c.summary["status"] == "interrupted"
+    assert res.arrays["t"][-1] == pytest.approx(0.39)  # the last tick fully logged
+    assert res.arrays.keys() == ctrl_c.arrays.keys()
+    for key, value in res.arrays.items():
+        np.testing.assert_array_equal(value, ctrl_c.arrays[key], err_msg=key)
+
+
 # --- A2. an unreachable Ray cluster -------------------------------------------------------
 
 

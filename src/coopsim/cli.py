@@ -22,7 +22,7 @@ import sys
 import threading
 from pathlib import Path
 
-from coopsim import __version__
+from coopsim import __version__, interrupts
 from coopsim.constants import (
     EXIT_DIVERGED,
     EXIT_INPUT,
@@ -195,6 +195,7 @@ _stopped_by: list[str] = []  # the signal that stopped the command main() is run
 def _on_sigterm(signum, frame) -> None:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the shutdown is not cut short
     _stopped_by.append("SIGTERM")
+    interrupts.note()
     raise Terminated(CAUSES["SIGTERM"])
 
 
@@ -204,6 +205,7 @@ def _on_sigint(signum, frame) -> None:
     arrives while MuJoCo's bindings convert an argument: "incompatible function
     arguments") still ends the command as interrupted."""
     _stopped_by.append("SIGINT")
+    interrupts.note()
     raise KeyboardInterrupt
 
 
@@ -272,6 +274,7 @@ def main(argv: list[str] | None = None) -> int:
     unraisable = sys.unraisablehook
     if main_thread:
         sys.unraisablehook = _redeliver(unraisable)
+    seen = interrupts.received
     try:
         code = handlers[args.command](args)
     except CoopsimError as exc:
@@ -280,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         code = EXIT_INTERRUPTED
     except Exception:
-        if not _stopped_by:
+        if interrupts.received == seen:
             raise
         code = EXIT_INTERRUPTED  # a signal's KeyboardInterrupt, turned into another error
     finally:

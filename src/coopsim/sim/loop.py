@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from coopsim import interrupts
 from coopsim.control.base import Controller, check_output
 from coopsim.errors import ConfigError
 from coopsim.sim.comms import Network
@@ -443,11 +444,16 @@ class Loop:
     def run(self) -> list[Outcome]:
         """Tick until every run has ended; a Ctrl-C ends them all with the record so far.
         One outcome per run."""
+        seen = interrupts.received
         try:
             while not self.done:
                 self.step()
         except KeyboardInterrupt:
             self.interrupt()
+        except Exception:
+            if interrupts.received == seen:
+                raise
+            self.interrupt()  # a signal's KeyboardInterrupt, replaced by an extension's error
         return self.outcomes()
 
     def interrupt(self, cause: str = "interrupted by the user (SIGINT)") -> None:
