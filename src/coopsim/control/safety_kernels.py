@@ -205,8 +205,7 @@ def pair_slack(u, i, j, dp, alpha):
 def to_commands(out, e, u, solved, l, wheels, inside):
     """Write (v1, v2) = (Re, Im / l) of e^{-i th} u into ``out`` (m, 2) for the ``solved``
     robots, scaled back inside the wheel limit where the solver's ~1e-9 tolerance put the
-    rim speed |(v1, v2) @ wheels| beyond ``inside``; returns how many were scaled."""
-    scaled = 0
+    rim speed |(v1, v2) @ wheels| beyond ``inside``."""
     for k in range(out.shape[0]):
         if not solved[k]:
             continue
@@ -216,6 +215,4 @@ def to_commands(out, e, u, solved, l, wheels, inside):
         if peak > inside:
             f = inside / peak
             v1, v2 = v1 * f, v2 * f
-            scaled += 1
         out[k, 0], out[k, 1] = v1, v2
-    return scaled
