@@ -24,7 +24,7 @@ from coopsim.cli import main
 from coopsim.config import read_yaml
 from coopsim.errors import ConfigError
 from coopsim.model.theory_math import tau_star
-from coopsim.sweep import Criterion, Job, LocalBackend, find_margin, judge, write_margin
+from coopsim.sweep import Criterion, Job, LocalBackend, find_margin, judge, margin, write_margin
 from coopsim.sweep.margin import envelopes
 
 from conftest import SCENARIOS
@@ -75,7 +75,9 @@ def test_delay_margin_of_the_probe_is_tau_star(tmp_path):
 
 def test_bisection_alone_finds_the_same_boundary():
     with LocalBackend(1) as backend:
-        r = find_margin(probe_job(), backend, lo=0.3, hi=0.4, echo=None, per_round=1)
+        r = find_margin(
+            probe_job(), backend, lo=0.3, hi=0.4, echo=None, per_round=1, predicted=False
+        )
     assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
     assert r["runs"] <= 2 + math.ceil(math.log2(10))
 
@@ -85,9 +87,59 @@ def test_batched_rounds_find_the_same_boundary_in_one_round():
     settled in a single round (its 9 interior delays), to the same boundary."""
     lines = []
     with LocalBackend(1) as backend:
-        r = find_margin(probe_job(), backend, lo=0.3, hi=0.4, echo=lines.append)
+        r = find_margin(probe_job(), backend, lo=0.3, hi=0.4, echo=lines.append, predicted=False)
     assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
     assert r["runs"] == 11  # lo, hi, then all 9 in one batch
+
+
+class PlacedBackend(LocalBackend):
+    """LocalBackend(1) that keeps the delays (in steps) of each round it is handed."""
+
+    def __init__(self):
+        super().__init__(1)
+        self.rounds: list[list[int]] = []
+
+    def imap(self, fn, job, tasks):
+        tasks = list(tasks)
+        self.rounds.append([steps for items, _ in tasks for steps, _ in items])
+        return super().imap(fn, job, tasks)
+
+
+def test_a_correct_prediction_ends_the_search_in_its_first_round():
+    """The first round also runs the delays either side of the predicted sampled-data
+    margin (36 and 37 steps for the probe): they bracket the boundary to one step, so
+    there is no second round, even with bisection's one delay a round. The verdicts are
+    the runs', the same as a search without the prediction."""
+    with PlacedBackend() as backend:
+        r = find_margin(probe_job(), backend, lo=0.0, hi=0.75, echo=None, per_round=1)
+    assert backend.rounds == [[0, 36, 37, 75]]
+    assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
+    with PlacedBackend() as backend:
+        blind = find_margin(
+            probe_job(), backend, lo=0.0, hi=0.75, echo=None, per_round=1, predicted=False
+        )
+    assert len(backend.rounds) > 2 and [0, 75] == backend.rounds[0]
+    assert (blind["last_stable"], blind["first_unstable"]) == (0.36, 0.37)
+    same = {p["steps"]: p["stable"] for p in blind["probes"]}
+    assert all(same.get(p["steps"], p["stable"]) == p["stable"] for p in r["probes"])
+
+
+def test_a_wrong_prediction_costs_two_probes_and_not_the_boundary(monkeypatch):
+    """A prediction 4 steps high (as a dynamic loop's could be) puts two probes in the
+    unstable range; the rounds then narrow the bracket below it to the same boundary."""
+    theory = margin._theory
+
+    def shifted(job, dt):
+        th = theory(job, dt)
+        dm = dict(th["delay_margin"])
+        dm["sampled_first_unstable_s"] += 4 * dt
+        return {**th, "delay_margin": dm}
+
+    monkeypatch.setattr(margin, "_theory", shifted)
+    with PlacedBackend() as backend:
+        r = find_margin(probe_job(), backend, lo=0.0, hi=0.75, echo=None, per_round=1)
+    assert backend.rounds[0] == [0, 40, 41, 75] and len(backend.rounds) > 1
+    assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
 
 
 class CountingBackend(LocalBackend):
@@ -109,11 +161,11 @@ def test_two_workers_split_a_kinematic_round_only_into_whole_batches():
     start): a round that fits one batch is one task, run in this process; 32 delays are
     two tasks of 16. The same boundary either way."""
     with CountingBackend() as backend:
-        r = find_margin(probe_job(), backend, lo=0.3, hi=0.4, echo=None)
+        r = find_margin(probe_job(), backend, lo=0.3, hi=0.4, echo=None, predicted=False)
     assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
     assert backend.tasks == [[2], [9]]  # lo and hi, then the bracket's 9 delays
     with CountingBackend() as backend:
-        r = find_margin(probe_job(), backend, lo=0.0, hi=0.4, scan=30, echo=None)
+        r = find_margin(probe_job(), backend, lo=0.0, hi=0.4, scan=30, echo=None, predicted=False)
     assert backend.tasks[0] == [16, 16]  # lo, hi and 30 scanned
     assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
 

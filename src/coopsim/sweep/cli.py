@@ -6,7 +6,7 @@
                   [--keep-runs] [--metric NAME] [--no-plots] [--quiet]
                   [--set KEY=VALUE ...] [--duration S]
     coopsim delay-margin SCENARIO [--mode kinematic [dynamic]] [--lo S] [--hi S]
-                  [--tol X] [--metric NAME] [--scan N] [--workers N]
+                  [--tol X] [--metric NAME] [--scan N] [--no-prediction] [--workers N]
                   [--backend local|ray] [--address ADDR] [--out DIR] [--no-plots]
                   [--set KEY=VALUE ...] [--duration S]
 
@@ -87,6 +87,11 @@ def add_to(sub) -> None:
     dm.add_argument("--hi", type=float, help="an unstable delay (s), default 2 tau*")
     dm.add_argument("--tol", type=float, help="converged below this (default output.tolerance)")
     dm.add_argument("--scan", type=int, default=10, help="evenly spaced delays run first")
+    dm.add_argument(
+        "--no-prediction",
+        action="store_true",
+        help="do not also run the delays either side of the predicted margin first",
+    )
     dm.add_argument("--out", type=Path, help="output folder (default renders/<name>/delay_margin)")
     _exec_args(dm)
 
@@ -192,6 +197,7 @@ def cmd_delay_margin(args) -> int:
                     scan=args.scan,
                     crit=crit,
                     per_round=per_round,
+                    predicted=not args.no_prediction,
                 )
                 results.append(r)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: keep the modes that finished

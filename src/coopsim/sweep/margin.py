@@ -9,7 +9,12 @@ A delay is a whole number of control steps (comms.delay is validated so), so the
 is over integers: between a stable delay ``lo`` and an unstable ``hi`` it narrows the
 bracket until the two are one step apart. Each round runs up to ``workers`` delays
 spread inside the bracket at once (bisection with one worker); the first round also
-runs ``scan`` evenly spaced delays, which the plot shows. Runs are made with
+runs ``scan`` evenly spaced delays, which the plot shows, and the two whole-step delays
+either side of the predicted margin (the sampled-data one, else the continuous one:
+``theory["delay_margin"]``). Where the prediction holds, that first round brackets the
+boundary to one step and the search ends there; where it does not, the two are two more
+probes and the rounds narrow the bracket as before. The prediction only places probes:
+the boundary is read off the runs either way. Runs are made with
 ``checks.enforce=false`` so delays beyond tau* are allowed. The search assumes one
 crossing (stable below, unstable above); ``probes`` lists every delay run.
 
@@ -179,6 +184,7 @@ def find_margin(
     crit: Criterion = Criterion(),
     echo=print,
     per_round: int | None = None,
+    predicted: bool = True,
 ) -> dict:
     """Search the delay margin of ``job``'s scenario in ``job.mode`` (module docstring).
     ``job.base_sets`` must turn the checks off; ``backend`` must be entered.
@@ -186,6 +192,8 @@ def find_margin(
     mode, where a batch of them costs little more than one run; one per worker in
     dynamic mode), spread evenly inside the bracket, and given to the workers in batches
     of per_round / workers (a round that fits one runs in this process).
+    ``predicted``: run the delays either side of the predicted margin in the first round
+    (module docstring); False searches from ``lo``, ``hi`` and the scan alone.
 
     Returns the result (``last_stable``, ``first_unstable``, ``boundary`` in seconds,
     ``tau_star`` and their ratio, every probe). Where ``lo`` is not stable or ``hi``
@@ -250,6 +258,8 @@ def find_margin(
     first = [lo_k, hi_k]
     if scan > 0:
         first += [lo_k + round((hi_k - lo_k) * (i + 1) / (scan + 1)) for i in range(scan)]
+    if predicted:
+        first += [k for k in _predicted_steps(dm, dt) if lo_k < k < hi_k]
     evaluate(first)
     hi_row = probes[hi_k]
     out = {
@@ -296,6 +306,19 @@ def find_margin(
     if samp:
         out["boundary_over_sampled"] = boundary / samp
     return out
+
+
+def _predicted_steps(dm: dict, dt: float) -> tuple[int, ...]:
+    """The whole-step delays either side of the predicted margin: the sampled-data
+    loop's last stable and first unstable delay where it has them, else the steps below
+    and above the continuous margin; () without a prediction."""
+    if dm.get("sampled_first_unstable_s") is not None:
+        n = round(dm["sampled_first_unstable_s"] / dt)
+    elif dm.get("continuous_s"):
+        n = math.floor(dm["continuous_s"] / dt) + 1
+    else:
+        return ()
+    return (n - 1, n)
 
 
 def _prediction_text(th: dict) -> str:
