@@ -94,19 +94,29 @@ def poses_to_chained(pose: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     pose = np.asarray(pose, dtype=float)
     offsets = np.asarray(offsets, dtype=float)
     _check_pair(pose, offsets, "pose", "offsets", 3, 2)
-    dx = pose[..., 0] - offsets[..., 0]
-    dy = pose[..., 1] - offsets[..., 1]
-    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    shape, pose, offsets = pose.shape, _rows(pose), _rows(offsets)
+    dx = pose[:, 0] - offsets[:, 0]
+    dy = pose[:, 1] - offsets[:, 1]
+    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
     q = np.empty(pose.shape)
-    np.negative(pose[..., 2], out=q[..., 0])
+    np.negative(pose[:, 2], out=q[:, 0])
     # each product into a buffer of its own, each sum straight into q (the batch's hot
     # path: no temporary copied into q's columns)
     xc, ys = dx * c, dy * s
-    np.add(xc, ys, out=q[..., 1])
+    np.add(xc, ys, out=q[:, 1])
     np.multiply(dy, c, out=xc)
     np.multiply(dx, s, out=ys)
-    np.subtract(xc, ys, out=q[..., 2])
-    return q
+    np.subtract(xc, ys, out=q[:, 2])
+    return q if len(shape) == 2 else q.reshape(shape)
+
+
+def _rows(a: np.ndarray) -> np.ndarray:
+    """``a`` (..., k) as rows (N, k): a view where ``a`` is contiguous. The hot paths
+    work on these: numpy runs an operation on a 1-D column such as ``a[:, 0]`` in its
+    plain strided loop, where a column ``a[..., 0]`` of two or more axes (a batch's
+    (B, m)) goes through its general iterator, at about 1.5x the cost of the whole
+    function for a batch of one. Elementwise, so the same numbers."""
+    return a if a.ndim == 2 else a.reshape(-1, a.shape[-1])
 
 
 def chained_to_poses(q: np.ndarray, offsets: np.ndarray) -> np.ndarray:
@@ -134,11 +144,12 @@ def robot_inputs(u: np.ndarray, q: np.ndarray) -> np.ndarray:
     u = np.asarray(u, dtype=float)
     q = np.asarray(q, dtype=float)
     _check_pair(q, u, "q", "u", 3, 2)
+    shape, q, u = u.shape, _rows(q), _rows(u)
     v = np.empty(u.shape)
-    np.multiply(q[..., 2], u[..., 0], out=v[..., 0])
-    v[..., 0] += u[..., 1]
-    np.negative(u[..., 0], out=v[..., 1])
-    return v
+    np.multiply(q[:, 2], u[:, 0], out=v[:, 0])
+    v[:, 0] += u[:, 1]
+    np.negative(u[:, 0], out=v[:, 1])
+    return v if len(shape) == 2 else v.reshape(shape)
 
 
 def rk4_step(
@@ -175,20 +186,25 @@ def unicycle_arc_step(pose: np.ndarray, v: np.ndarray, h: float) -> np.ndarray:
     heading theta + v2 h / 2 (the straight line when v2 = 0). The kinematic plant's
     zero-order-hold step, exact where RK4 would be fourth order.
     """
-    th = pose[..., 2]
-    half = (0.5 * h) * v[..., 1]
+    pose, v = np.asarray(pose, dtype=float), np.asarray(v, dtype=float)
+    shape = pose.shape
+    if v.shape[:-1] != shape[:-1]:
+        v = np.broadcast_to(v, (*shape[:-1], 2))
+    pose, v = _rows(pose), _rows(v)
+    th = pose[:, 2]
+    half = (0.5 * h) * v[:, 1]
     sinc = np.divide(np.sin(half), half, out=np.ones_like(half), where=half != 0.0)
-    chord = np.multiply(h, v[..., 0])
+    chord = np.multiply(h, v[:, 0])
     chord *= sinc
     mid = th + half
-    out = np.empty_like(pose)
+    out = np.empty(pose.shape)
     # in place and straight into out's columns (the batch's hot path): the same operations
     step = np.cos(mid)
     step *= chord
-    np.add(pose[..., 0], step, out=out[..., 0])
+    np.add(pose[:, 0], step, out=out[:, 0])
     np.sin(mid, out=step)
     step *= chord
-    np.add(pose[..., 1], step, out=out[..., 1])
+    np.add(pose[:, 1], step, out=out[:, 1])
     np.multiply(2.0, half, out=step)
-    np.add(th, step, out=out[..., 2])
-    return out
+    np.add(th, step, out=out[:, 2])
+    return out if len(shape) == 2 else out.reshape(shape)
