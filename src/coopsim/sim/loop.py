@@ -262,18 +262,26 @@ class Loop:
 
     def sense(self) -> Sensed:
         """Phases 1-4 of this tick (measure, transform, broadcast, comms), once: what the
-        controller (or a policy) acts on. :meth:`act` does the rest; :meth:`step` both."""
+        controller (or a policy) acts on. :meth:`act` does the rest; :meth:`step` both.
+        Each runs under numpy's errstate(all="ignore"): an ended run's numbers may be
+        anything, and the checks (not numpy's warnings) report a run that goes wrong."""
+        if self.sensed is not None and self.sensed.k == self.k:
+            return self.sensed
+        with np.errstate(all="ignore"):
+            return self._sense()
+
+    def _sense(self) -> Sensed:
+        """:meth:`sense` under the caller's error state."""
         if self.sensed is not None and self.sensed.k == self.k:
             return self.sensed
         k, s, ctl = self.k, self.s, self.controller
-        with np.errstate(all="ignore"):  # an ended run's numbers may be anything
-            y, q = self.measure()
-            msg = ctl.message(s, q)
-            if k == 0:
-                msg = check_output("message", msg, (self.B, self.m, self.n_msg))
-            if self.virtual is not None:
-                msg = np.concatenate([ctl.virtual_message(s)[:, None, :], msg], axis=1)
-            r, graph, age = self.network.exchange(k, msg, y)
+        y, q = self.measure()
+        msg = ctl.message(s, q)
+        if k == 0:
+            msg = check_output("message", msg, (self.B, self.m, self.n_msg))
+        if self.virtual is not None:
+            msg = np.concatenate([ctl.virtual_message(s)[:, None, :], msg], axis=1)
+        r, graph, age = self.network.exchange(k, msg, y)
         self.last = (r, graph, age)
         self.sensed = Sensed(k, y, q, r, graph, age)
         return self.sensed
@@ -288,9 +296,10 @@ class Loop:
 
     def step(self, command: np.ndarray | None = None) -> None:
         """One control tick (phases 1-10) of every active run: :meth:`sense`, then
-        :meth:`act`."""
-        self.sense()
-        self.act(command)
+        :meth:`act`, under one error state."""
+        with np.errstate(all="ignore"):
+            self._sense()
+            self._act(command)
 
     def act(self, command: np.ndarray | None = None) -> None:
         """Phases 5-10 of this tick, on what :meth:`sense` delivered (sensed first if it
@@ -300,7 +309,12 @@ class Loop:
         chained agents), replaces phases 5-7 for this tick: the controller still broadcasts
         and the comms still deliver (``last``), the safety filter still applies, and the
         clock runs at physical rate (lambda = 1)."""
-        sensed = self.sense()
+        with np.errstate(all="ignore"):
+            self._act(command)
+
+    def _act(self, command: np.ndarray | None) -> None:
+        """:meth:`act` under the caller's error state."""
+        sensed = self._sense()
         k, s, plant, agents, ctl, rec = (
             self.k, self.s, self.plant, self.agents, self.controller, self.record,
         )  # fmt: skip
@@ -308,40 +322,39 @@ class Loop:
             rec.reserve(2 * rec.capacity + 1)
         active = ~self.ended
         y, q, r, graph, age = sensed.y, sensed.q, sensed.r, sensed.graph, sensed.age
-        with np.errstate(all="ignore"):
-            lam = self._ones
-            law = None  # the law's own command where the governor scales it
-            if command is not None:
-                cmd = np.asarray(command, dtype=float)
-                if cmd.shape != (self.B, self.m, 2):
-                    raise ConfigError(
-                        "command", f"has shape {cmd.shape}; expected {(self.B, self.m, 2)}"
-                    )
-                u = agents.to_inputs(cmd, q)
-            else:
-                u = ctl.control(s, q, r)
-                if k == 0:
-                    u = check_output("control", u, (self.B, self.m, 2))
-                cmd = agents.to_command(u, q)
-                law = cmd
-                if self.clock is not None:
-                    lam = self.clock.rate(cmd, active)
-                    if not self._grid and self._s_hi > self._s_far:  # land on the duration
-                        lam = np.minimum(lam, np.maximum((self.duration - s) / self.dt, 0.0))
-                    cmd = lam[:, None, None] * cmd
-            if self._safety_batch is not None:
-                cmd = self._safety_batch.filter(y, cmd, active)
-            elif self.safety is not None:
-                cmd = cmd.copy()
-                for b in np.flatnonzero(active):
-                    cmd[b] = self.safety[b].filter(y[b], cmd[b])
-            if self._stopped is not None:  # faults: a stopped robot's motors give nothing
-                cmd = np.where(self._stopped[:, :, None], 0.0, cmd)
-            truth = plant.true_state()
-            q_true = q if truth is y else agents.to_chained(truth)
-            bad = self._check(k * self.dt, truth, cmd, active)
-            if self.clock is not None and law is not None:
-                bad = bad | self._check_law(k * self.dt, law, active & ~bad)
+        lam = self._ones
+        law = None  # the law's own command where the governor scales it
+        if command is not None:
+            cmd = np.asarray(command, dtype=float)
+            if cmd.shape != (self.B, self.m, 2):
+                raise ConfigError(
+                    "command", f"has shape {cmd.shape}; expected {(self.B, self.m, 2)}"
+                )
+            u = agents.to_inputs(cmd, q)
+        else:
+            u = ctl.control(s, q, r)
+            if k == 0:
+                u = check_output("control", u, (self.B, self.m, 2))
+            cmd = agents.to_command(u, q)
+            law = cmd
+            if self.clock is not None:
+                lam = self.clock.rate(cmd, active)
+                if not self._grid and self._s_hi > self._s_far:  # land on the duration
+                    lam = np.minimum(lam, np.maximum((self.duration - s) / self.dt, 0.0))
+                cmd = lam[:, None, None] * cmd
+        if self._safety_batch is not None:
+            cmd = self._safety_batch.filter(y, cmd, active)
+        elif self.safety is not None:
+            cmd = cmd.copy()
+            for b in np.flatnonzero(active):
+                cmd[b] = self.safety[b].filter(y[b], cmd[b])
+        if self._stopped is not None:  # faults: a stopped robot's motors give nothing
+            cmd = np.where(self._stopped[:, :, None], 0.0, cmd)
+        truth = plant.true_state()
+        q_true = q if truth is y else agents.to_chained(truth)
+        bad = self._check(k * self.dt, truth, cmd, active)
+        if self.clock is not None and law is not None:
+            bad = bad | self._check_law(k * self.dt, law, active & ~bad)
         rec.log_step(k, truth, q_true, s, u, cmd, lam, graph, age)
         if self.faults is not None:
             rec.working[k] = self.faults.working
