@@ -12,14 +12,23 @@ dt = 0.01 s, the delay varied over the runs. Three ways, one core, one process:
    sigma-process (11), the delayed relative sums (29)-(30) through the Laplacian, the
    inverse input map; nothing else (no comms model, record, checks or outputs).
 
-Run: ``python benchmarks/bench_batch.py [--quick]``. Ratios are measured in one run on
-the same machine (timings here are noisy: compare ratios).
+Each B runs ``--batches`` batches in a row, as a sweep worker runs its chunks: the first
+pays the process's one-time costs (the first touch of the record's memory, which the later
+batches reuse), so the table gives the first batch and the later ones apart.
+``--baseline SRC`` also runs the one-by-one loop on another coopsim source tree, in a
+subprocess with ``PYTHONPATH=SRC`` (the code before batching: ``git worktree add
+/tmp/old 8477542``, then ``--baseline /tmp/old/src``), and gives the ratios against it.
+
+Run: ``python benchmarks/bench_batch.py [--quick] [--batches 3] [--baseline SRC]``.
+Ratios are measured in one run on the same machine (timings here are noisy: compare
+ratios).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -92,34 +101,70 @@ def reference(B: int, delays, duration: float = 10.0, dt: float = 0.01) -> float
     return time.perf_counter() - t0
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="fewer runs (a smoke test)")
-    args = ap.parse_args()
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    from coopsim.runner import run_batch, run_scenario
+def one_by_one(n: int) -> float:
+    """runs/s of ``run_scenario`` per run, over n runs (what a sweep worker did)."""
+    from coopsim.runner import run_scenario
 
-    n_one = 5 if args.quick else 20
-    sizes = (16, 64) if args.quick else (16, 64, 256, 1024)
-    scns, delays = scenarios(n_one)
+    scns, _ = scenarios(n)
     t0 = time.perf_counter()
     for s in scns:
         run_scenario(s)
-    one = n_one / (time.perf_counter() - t0)
+    return n / (time.perf_counter() - t0)
+
+
+def baseline(src: Path, n: int) -> float:
+    """:func:`one_by_one` on the coopsim source at ``src``, in a subprocess."""
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    cmd = [sys.executable, __file__, "--one-by-one", str(n)]
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+    return float(out.stdout.split()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer runs (a smoke test)")
+    ap.add_argument("--batches", type=int, default=3, help="batches in a row for each B")
+    ap.add_argument("--baseline", type=Path, metavar="SRC", help="another coopsim source tree")
+    ap.add_argument("--one-by-one", type=int, metavar="N", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if args.one_by_one:  # the subprocess of --baseline
+        print(one_by_one(args.one_by_one))
+        return
+    from coopsim.runner import run_batch
+
+    n_one = 5 if args.quick else 20
+    sizes = (16, 64) if args.quick else (16, 64, 256, 1024)
+    one = one_by_one(n_one)
     print(
         f"machine: {os.cpu_count()} cores, python {sys.version.split()[0]}, numpy {np.__version__}"
     )
     print(f"one-by-one (run_scenario): {one:8.1f} runs/s")
-    head = ("B", "batched runs/s", "x one-by-one", "reference runs/s", "ref/batched")
-    print(" ".join(f"{h:>{w}}" for h, w in zip(head, (6, 15, 13, 17, 12), strict=True)))
+    base = None
+    if args.baseline is not None:
+        base = baseline(args.baseline, n_one)
+        print(f"one-by-one on {args.baseline}: {base:8.1f} runs/s")
+    head = ["B", "first runs/s", "later runs/s", "x one-by-one", "reference runs/s"]
+    head += ["ref/later"] + (["x baseline"] if base else [])
+    widths = (6, 13, 13, 13, 17, 10, 11)
+    print(" ".join(f"{h:>{w}}" for h, w in zip(head, widths, strict=False)))
     for B in sizes:
         scns, delays = scenarios(B)
-        t0 = time.perf_counter()
-        res = run_batch(scns)
-        batched = B / (time.perf_counter() - t0)
-        assert all(r.summary["status"] == "completed" for r in res)
+        rates = []
+        for _ in range(max(1, args.batches)):
+            t0 = time.perf_counter()
+            res = run_batch(scns)
+            rates.append(B / (time.perf_counter() - t0))
+            assert all(r.summary["status"] == "completed" for r in res)
+            del res
+        first = rates[0]
+        later = len(rates[1:]) / sum(1 / r for r in rates[1:]) if len(rates) > 1 else first
         ref = B / reference(B, delays)
-        print(f"{B:>6} {batched:>15.1f} {batched / one:>13.1f} {ref:>17.1f} {ref / batched:>12.2f}")
+        row = [f"{B:>6}", f"{first:>13.1f}", f"{later:>13.1f}", f"{later / one:>13.1f}"]
+        row += [f"{ref:>17.1f}", f"{ref / later:>10.2f}"]
+        if base:
+            row.append(f"{later / base:>11.1f}")
+        print(" ".join(row))
 
 
 if __name__ == "__main__":
