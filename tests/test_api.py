@@ -183,6 +183,25 @@ def test_a_batch_gives_each_run_what_it_gives_alone():
             np.testing.assert_array_equal(res.arrays[key], alone.arrays[key], err_msg=key)
 
 
+def test_runs_of_other_durations_in_one_batch_each_end_at_their_own():
+    """A batch of fig05 runs of 1, 3 and 2 s: each ends at its own duration with its
+    arrays as alone, and the loop asks which runs are due only from the shortest run's
+    last tick on (before, ``steps.min(initial=0)`` made that tick 0: every tick asked)."""
+    from coopsim import Simulation
+    from coopsim.config import load_scenario
+    from coopsim.runner import run_batch, run_scenario
+
+    f = SCENARIOS / "paper" / "fig05_delay.yaml"
+    scns = [load_scenario(f, [f"duration={d}", "checks.enforce=false"]) for d in (1, 3, 2)]
+    batch = run_batch(scns)
+    for scn, res in zip(scns, batch, strict=True):
+        alone = run_scenario(scn)
+        assert res.summary["t_end"] == alone.summary["t_end"] == scn.duration
+        for key in ("t", "s", "state", "q", "u", "cmd"):
+            np.testing.assert_array_equal(res.arrays[key], alone.arrays[key], err_msg=key)
+    assert Simulation(scns[0], check=False)._loop._first_due == 100
+
+
 def test_a_batch_splits_what_cannot_share_a_loop():
     from coopsim.batch import groups
     from coopsim.build import build

@@ -34,6 +34,7 @@ run; the record keeps what was done.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -64,11 +65,11 @@ class Outcome:
         return self.record.arrays(self.run)
 
 
-@dataclass(frozen=True)
-class Sensed:
+class Sensed(NamedTuple):
     """What phases 1-4 of tick k delivered, per run: the measurement y (B, m, d), the
     chained state q (B, m, n), the relative information r (B, m, n_message), the active
-    graph (B,) and the message ages (B, m)."""
+    graph (B,) and the message ages (B, m). Made each tick: a named tuple, which costs
+    a third of a frozen dataclass's __init__."""
 
     k: int
     y: np.ndarray
@@ -184,9 +185,10 @@ class Loop:
         # one accumulates lambda dt and cuts the last tick to land on the duration.
         rate = np.ones(self.B) if clock is None else clock.fixed_rate
         self._rate = None if rate is None else np.asarray(rate, dtype=float)
+        self._rate_dt = None if rate is None else self._rate * self.dt  # s_k = k (lambda dt)
         per = self._rate if self._rate is not None else np.ones(self.B)
         self._steps = np.rint(self.duration / (self.dt * per)).astype(np.int64)
-        self._first_due = int(self._steps.min(initial=0))  # no run is due before this tick
+        self._first_due = int(self._steps.min())  # no run is due before this tick
         truth = plant.true_state()
         q_true = agents.to_chained(truth)
         self.m, self.n_msg = plant.m, controller.n_message
@@ -378,7 +380,7 @@ class Loop:
             self._grid = False
         self._s_hi += self._s_step  # on the grid too: a user command may leave it
         if self._grid:
-            s_new = self.k * (self._rate * self.dt)
+            s_new = self.k * self._rate_dt
         else:
             s_new = s + lam * self.dt
         self.s = s_new if self._all_on else np.where(active, s_new, s)
