@@ -192,6 +192,13 @@ def test_cli_delay_margin(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "kinematic  Theorem 5     0.3711     0.36      0.37     0.365   0.984" in out
     assert not (tmp_path / "dm" / "delay_margin.png").exists()
+    doc = json.loads((tmp_path / "dm" / "delay_margin.json").read_text())
+    assert [p["steps"] for p in doc["results"][0]["probes"]] == [34, 36, 37, 40]
+    # --no-prediction: lo and hi, then the bracket's 5 interior delays
+    rc = main(["delay-margin", str(path), *opts.split(), "--no-prediction", "--out", str(tmp_path)])
+    assert rc == 0 and "0.36      0.37     0.365" in capsys.readouterr().out
+    doc = json.loads((tmp_path / "delay_margin.json").read_text())
+    assert [p["steps"] for p in doc["results"][0]["probes"]] == [34, 35, 36, 37, 38, 39, 40]
 
 
 @pytest.mark.physics
