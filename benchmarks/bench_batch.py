@@ -114,10 +114,17 @@ def one_by_one(n: int) -> float:
 
 def baseline(src: Path, n: int) -> float:
     """:func:`one_by_one` on the coopsim source at ``src``, in a subprocess."""
+    if not (src / "coopsim" / "__init__.py").is_file():
+        raise SystemExit(f"--baseline {src}: no coopsim package there (give the tree's src)")
     env = {**os.environ, "PYTHONPATH": str(src)}
     cmd = [sys.executable, __file__, "--one-by-one", str(n)]
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
-    return float(out.stdout.split()[-1])
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise SystemExit(f"--baseline {src}: the one-by-one run failed:\n{out.stderr}")
+    where, rate = out.stdout.split()[-2:]
+    if not Path(where).resolve().is_relative_to(src.resolve()):
+        raise SystemExit(f"--baseline {src}: the subprocess imported coopsim from {where}")
+    return float(rate)
 
 
 def main() -> None:
@@ -129,7 +136,9 @@ def main() -> None:
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if args.one_by_one:  # the subprocess of --baseline
-        print(one_by_one(args.one_by_one))
+        import coopsim
+
+        print(coopsim.__file__, one_by_one(args.one_by_one))
         return
     from coopsim.runner import run_batch
 
