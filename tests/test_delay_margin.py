@@ -92,17 +92,27 @@ def test_batched_rounds_find_the_same_boundary_in_one_round():
     assert r["runs"] == 11  # lo, hi, then all 9 in one batch
 
 
-class PlacedBackend(LocalBackend):
-    """LocalBackend(1) that keeps the delays (in steps) of each round it is handed."""
+class RecordingBackend(LocalBackend):
+    """LocalBackend that keeps, for each round it is handed, each task's delays in steps."""
 
-    def __init__(self):
-        super().__init__(1)
-        self.rounds: list[list[int]] = []
+    def __init__(self, workers: int):
+        super().__init__(workers)
+        self.tasks: list[list[list[int]]] = []
 
     def imap(self, fn, job, tasks):
         tasks = list(tasks)
-        self.rounds.append([steps for items, _ in tasks for steps, _ in items])
+        self.tasks.append([[steps for steps, _ in items] for items, _ in tasks])
         return super().imap(fn, job, tasks)
+
+    @property
+    def rounds(self) -> list[list[int]]:
+        """Each round's delays, its tasks' together."""
+        return [[k for task in r for k in task] for r in self.tasks]
+
+    @property
+    def sizes(self) -> list[list[int]]:
+        """The number of delays in each task of each round."""
+        return [[len(task) for task in r] for r in self.tasks]
 
 
 def test_a_correct_prediction_ends_the_search_in_its_first_round():
@@ -110,11 +120,11 @@ def test_a_correct_prediction_ends_the_search_in_its_first_round():
     margin (36 and 37 steps for the probe): they bracket the boundary to one step, so
     there is no second round, even with bisection's one delay a round. The verdicts are
     the runs', the same as a search without the prediction."""
-    with PlacedBackend() as backend:
+    with RecordingBackend(1) as backend:
         r = find_margin(probe_job(), backend, lo=0.0, hi=0.75, echo=None, per_round=1)
     assert backend.rounds == [[0, 36, 37, 75]]
     assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
-    with PlacedBackend() as backend:
+    with RecordingBackend(1) as backend:
         blind = find_margin(
             probe_job(), backend, lo=0.0, hi=0.75, echo=None, per_round=1, predicted=False
         )
@@ -136,23 +146,10 @@ def test_a_wrong_prediction_costs_two_probes_and_not_the_boundary(monkeypatch):
         return {**th, "delay_margin": dm}
 
     monkeypatch.setattr(margin, "_theory", shifted)
-    with PlacedBackend() as backend:
+    with RecordingBackend(1) as backend:
         r = find_margin(probe_job(), backend, lo=0.0, hi=0.75, echo=None, per_round=1)
     assert backend.rounds[0] == [0, 40, 41, 75] and len(backend.rounds) > 1
     assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
-
-
-class CountingBackend(LocalBackend):
-    """LocalBackend(2) that keeps the number of delays in each task it is handed."""
-
-    def __init__(self):
-        super().__init__(2)
-        self.tasks: list[list[int]] = []
-
-    def imap(self, fn, job, tasks):
-        tasks = list(tasks)
-        self.tasks.append([len(items) for items, _ in tasks])
-        return super().imap(fn, job, tasks)
 
 
 def test_two_workers_split_a_kinematic_round_only_into_whole_batches():
@@ -160,13 +157,13 @@ def test_two_workers_split_a_kinematic_round_only_into_whole_batches():
     costs little more than one run: two halves would save less than the pool costs to
     start): a round that fits one batch is one task, run in this process; 32 delays are
     two tasks of 16. The same boundary either way."""
-    with CountingBackend() as backend:
+    with RecordingBackend(2) as backend:
         r = find_margin(probe_job(), backend, lo=0.3, hi=0.4, echo=None, predicted=False)
     assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
-    assert backend.tasks == [[2], [9]]  # lo and hi, then the bracket's 9 delays
-    with CountingBackend() as backend:
+    assert backend.sizes == [[2], [9]]  # lo and hi, then the bracket's 9 delays
+    with RecordingBackend(2) as backend:
         r = find_margin(probe_job(), backend, lo=0.0, hi=0.4, scan=30, echo=None, predicted=False)
-    assert backend.tasks[0] == [16, 16]  # lo, hi and 30 scanned
+    assert backend.sizes[0] == [16, 16]  # lo, hi and 30 scanned
     assert (r["last_stable"], r["first_unstable"]) == (0.36, 0.37)
 
 
