@@ -14,7 +14,8 @@ either side of the predicted margin (the sampled-data one, else the continuous o
 ``theory["delay_margin"]``). Where the prediction holds, that first round brackets the
 boundary to one step and the search ends there; where it does not, the two are two more
 probes and the rounds narrow the bracket as before. The prediction only places probes:
-the boundary is read off the runs either way. Runs are made with
+the boundary is read off the runs either way (under the one crossing assumed below; with
+several, extra probes can change which crossing is found). Runs are made with
 ``checks.enforce=false`` so delays beyond tau* are allowed. The search assumes one
 crossing (stable below, unstable above); ``probes`` lists every delay run.
 
